@@ -1,0 +1,269 @@
+"""The one message codec: compact binary joint frames and JSON for everything else.
+
+Joint streams are the hot path (100 Hz per robot, up to tens of kHz into a classifier), so a
+:class:`JointState` or :class:`JointCommand` travels as a small little-endian header followed by
+raw float64 arrays, decoded zero-copy with ``numpy.frombuffer``. Joint names travel as a
+*layout id* (64-bit BLAKE2b of the names); a publisher sends the names inline on its first frame
+and periodically after (see :class:`LayoutAnnouncer`), and the Ares layout is known to everyone.
+The semantics follow ROS ``sensor_msgs/JointState``: names, positions (rad), optional velocities.
+
+Commands, replies, events and results are JSON objects validated by the pydantic models of
+:mod:`shared.messages`; :func:`encode_message` and :func:`decode_message` are the only way in and out.
+
+Usage::
+
+    payload = encode_joint_state(JointState(names, positions, stamp=sim_time, seq=i, stream="ares"))
+    state = decode_joint_state(sample.payload.to_bytes())
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+MAGIC = b"AJ"
+VERSION = 1
+KIND_STATE = 0
+KIND_COMMAND = 1
+FLAG_VELOCITIES = 1
+FLAG_NAMES = 2
+FLAG_GAINS = 4
+# magic, version, kind, flags, pad, count, seq, stamp, layout id, source frame
+_HEADER = struct.Struct("<2sBBBxHqdQq")
+_U8 = struct.Struct("<B")
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+MAX_JOINTS = 4096
+
+
+class CodecError(ValueError):
+    """A payload that cannot be decoded; the message says what is wrong with it."""
+
+
+class UnknownLayoutError(CodecError):
+    """A frame whose layout id has not been announced yet (names not known)."""
+
+
+class NonFiniteError(CodecError):
+    """A frame with NaN or infinite positions, velocities or gains."""
+
+
+def layout_id(names: Sequence[str]) -> int:
+    """Stable 64-bit id of an ordered list of joint names."""
+    digest = hashlib.blake2b("\n".join(names).encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little")
+
+
+class LayoutRegistry:
+    """Known joint-name layouts by id (thread-safe; filled by inline names and by registration)."""
+
+    def __init__(self) -> None:
+        self._names: dict[int, tuple[str, ...]] = {}
+        self._lock = threading.Lock()
+
+    def register(self, names: Sequence[str]) -> int:
+        names = tuple(names)
+        if len(set(names)) != len(names):
+            raise CodecError("joint names must be unique")
+        lid = layout_id(names)
+        with self._lock:
+            self._names[lid] = names
+        return lid
+
+    def names(self, lid: int) -> tuple[str, ...]:
+        try:
+            return self._names[lid]
+        except KeyError:
+            raise UnknownLayoutError(f"unknown joint layout {lid:016x}: its names have not been announced") from None
+
+    def __contains__(self, lid: int) -> bool:
+        return lid in self._names
+
+
+#: Process-wide registry; shared.ares registers the robot's layout on import.
+LAYOUTS = LayoutRegistry()
+
+
+@dataclass(slots=True)
+class JointState:
+    """Positions (rad) of named joints at a time, like ROS sensor_msgs/JointState."""
+
+    names: tuple[str, ...]
+    positions: np.ndarray
+    velocities: np.ndarray | None = None
+    stamp: float = 0.0  # sim time or source time, seconds
+    seq: int = 0
+    stream: str = ""
+    source: str = ""  # e.g. the mocap file a replayed frame came from
+    frame: int = -1  # frame number in the source, -1 if none
+
+    @property
+    def layout(self) -> int:
+        return layout_id(self.names)
+
+
+@dataclass(slots=True)
+class JointCommand:
+    """Position targets (rad) for any subset of joints, with optional per-joint gains."""
+
+    names: tuple[str, ...]
+    positions: np.ndarray
+    kp: np.ndarray | None = None
+    stamp: float = 0.0
+    seq: int = 0
+    stream: str = ""
+    source: str = ""
+    frame: int = -1
+
+
+@dataclass
+class LayoutAnnouncer:
+    """Decides when a publisher sends names inline: the first frame, then every ``every`` frames."""
+
+    every: int = 100
+    _sent: dict[int, int] = field(default_factory=dict)
+
+    def __call__(self, lid: int) -> bool:
+        count = self._sent.get(lid, 0)
+        self._sent[lid] = count + 1
+        return count % self.every == 0
+
+
+def encode_joint_state(state: JointState, *, names_inline: bool = True) -> bytes:
+    return _encode(KIND_STATE, state.names, state.positions, state.velocities, state.stamp, state.seq,
+                   state.stream, state.source, state.frame, names_inline, FLAG_VELOCITIES)
+
+
+def encode_joint_command(cmd: JointCommand, *, names_inline: bool = True) -> bytes:
+    return _encode(KIND_COMMAND, cmd.names, cmd.positions, cmd.kp, cmd.stamp, cmd.seq,
+                   cmd.stream, cmd.source, cmd.frame, names_inline, FLAG_GAINS)
+
+
+def decode_joint_state(payload: bytes | memoryview, registry: LayoutRegistry = LAYOUTS,
+                       *, allow_nonfinite: bool = False) -> JointState:
+    kind, names, pos, extra, stamp, seq, stream, source, frame = _decode(payload, registry, allow_nonfinite)
+    if kind != KIND_STATE:
+        raise CodecError("payload is a joint command, not a joint state")
+    return JointState(names, pos, extra, stamp, seq, stream, source, frame)
+
+
+def decode_joint_command(payload: bytes | memoryview, registry: LayoutRegistry = LAYOUTS,
+                         *, allow_nonfinite: bool = False) -> JointCommand:
+    kind, names, pos, extra, stamp, seq, stream, source, frame = _decode(payload, registry, allow_nonfinite)
+    if kind != KIND_COMMAND:
+        raise CodecError("payload is a joint state, not a joint command")
+    return JointCommand(names, pos, extra, stamp, seq, stream, source, frame)
+
+
+def _encode(kind: int, names: Sequence[str], positions: np.ndarray, extra: np.ndarray | None,
+            stamp: float, seq: int, stream: str, source: str, frame: int, names_inline: bool,
+            extra_flag: int) -> bytes:
+    pos = np.ascontiguousarray(positions, dtype="<f8")
+    n = len(names)
+    if pos.shape != (n,):
+        raise CodecError(f"{n} joint names but positions have shape {pos.shape}")
+    if n > MAX_JOINTS:
+        raise CodecError(f"at most {MAX_JOINTS} joints per frame, got {n}")
+    flags = 0
+    parts: list[bytes] = []
+    stream_b, source_b = stream.encode(), source.encode()
+    if len(stream_b) > 255 or len(source_b) > 65535:
+        raise CodecError("stream name (≤255 bytes) or source (≤65535 bytes) too long")
+    parts.append(_U8.pack(len(stream_b)) + stream_b + _U16.pack(len(source_b)) + source_b)
+    if names_inline:
+        flags |= FLAG_NAMES
+        names_b = "\n".join(names).encode()
+        parts.append(_U32.pack(len(names_b)) + names_b)
+    parts.append(pos.tobytes())
+    if extra is not None:
+        ext = np.ascontiguousarray(extra, dtype="<f8")
+        if ext.shape != (n,):
+            raise CodecError(f"{n} joint names but velocities/gains have shape {ext.shape}")
+        flags |= extra_flag
+        parts.append(ext.tobytes())
+    header = _HEADER.pack(MAGIC, VERSION, kind, flags, n, int(seq), float(stamp), layout_id(names), int(frame))
+    return header + b"".join(parts)
+
+
+def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfinite: bool):
+    buf = memoryview(payload).cast("B") if not isinstance(payload, bytes) else payload
+    size = len(buf)
+    if size < _HEADER.size:
+        raise CodecError(f"payload of {size} bytes is shorter than the {_HEADER.size}-byte joint frame header")
+    magic, version, kind, flags, n, seq, stamp, lid, frame = _HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
+    if version != VERSION:
+        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
+    if kind not in (KIND_STATE, KIND_COMMAND):
+        raise CodecError(f"unknown joint frame kind {kind}")
+    off = _HEADER.size
+    try:
+        (ls,) = _U8.unpack_from(buf, off)
+        stream = bytes(buf[off + 1: off + 1 + ls]).decode()
+        off += 1 + ls
+        (lsrc,) = _U16.unpack_from(buf, off)
+        source = bytes(buf[off + 2: off + 2 + lsrc]).decode()
+        off += 2 + lsrc
+        if flags & FLAG_NAMES:
+            (ln,) = _U32.unpack_from(buf, off)
+            names_text = bytes(buf[off + 4: off + 4 + ln]).decode()
+            off += 4 + ln
+            names = tuple(names_text.split("\n")) if n else ()
+            if len(names) != n:
+                raise CodecError(f"header says {n} joints but {len(names)} names are inline")
+            if layout_id(names) != lid:
+                raise CodecError("inline joint names do not match the frame's layout id")
+            if lid not in registry:
+                registry.register(names)
+        else:
+            names = registry.names(lid)
+            if len(names) != n:
+                raise CodecError(f"header says {n} joints but layout {lid:016x} has {len(names)}")
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CodecError(f"truncated or garbled joint frame header: {exc}") from None
+    has_extra = bool(flags & (FLAG_VELOCITIES | FLAG_GAINS))
+    need = off + 8 * n * (2 if has_extra else 1)
+    if size != need:
+        raise CodecError(f"joint frame of {n} joints should be {need} bytes, got {size}")
+    pos = np.frombuffer(buf, dtype="<f8", count=n, offset=off)
+    extra = np.frombuffer(buf, dtype="<f8", count=n, offset=off + 8 * n) if has_extra else None
+    if not allow_nonfinite:
+        if not np.isfinite(pos).all():
+            bad = [names[i] for i in np.flatnonzero(~np.isfinite(pos))[:5]]
+            raise NonFiniteError(f"non-finite positions for joints {bad}")
+        if extra is not None and not np.isfinite(extra).all():
+            raise NonFiniteError("non-finite velocities or gains")
+    return kind, names, pos, extra, stamp, seq, stream, source, frame
+
+
+# --------------------------------------------------------------------------------- JSON messages
+M = TypeVar("M", bound=BaseModel)
+
+
+def encode_message(message: BaseModel) -> bytes:
+    """JSON bytes of a message model (the wire and MCAP form of every non-joint message)."""
+    return message.model_dump_json().encode()
+
+
+def decode_message(cls: type[M], payload: bytes | str) -> M:
+    """Parse and validate; raises CodecError naming the bad field."""
+    try:
+        return cls.model_validate_json(payload)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(x) for x in e['loc']) or '<root>'}: {e['msg'].removeprefix('Value error, ')}"
+            for e in exc.errors()
+        )
+        raise CodecError(f"invalid {cls.__name__}: {problems}") from None
+
+
+# The robot's own layout is known to every process without an announcement.
+from shared import ares as _ares  # noqa: E402,F401  (registers the Ares layout in LAYOUTS)

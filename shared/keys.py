@@ -1,0 +1,95 @@
+"""The Zenoh key table: every key expression the system uses, in one place (see README, "Keys").
+
+Segments in braces are single chunks (no '/'); use :func:`chunk` to check user-provided ones.
+
+| key                                          | writer        | payload                          |
+|----------------------------------------------|---------------|----------------------------------|
+| robot/{robot}/joint_states                   | simulator     | JointState (binary, shared.codec)|
+| robot/{robot}/joint_commands                 | controller    | JointCommand (binary)            |
+| robot/{robot}/perform                        | controller    | queryable: PerformRequest/Reply  |
+| robot/{robot}/events                         | controller    | ControllerEvent (JSON)           |
+| mocap/{stream}/joint_states                  | replayer      | JointState (binary)              |
+| recognition/{source}/{stream}/{primitive}    | classifier    | RecognitionResult                |
+| recognition/{source}/{stream}/{primitive}/events | classifier | DecisionEvent (JSON)            |
+| prediction/{source}/{stream}/{primitive}     | predictor     | Prediction (JSON)                |
+| service/{name}/{instance}                    | every service | liveliness token                 |
+| service/{name}/{instance}/stats              | any service   | ServiceStats (JSON)              |
+| {anything}/errors                            | any service   | ErrorReport (JSON)               |
+
+A joint stream is named by its first two chunks: ``{source}/{stream}`` is ``robot/ares`` for the
+simulated robot and ``mocap/<name>`` for a replayed file, so a classifier listening on
+``*/*/joint_states`` hears both and publishes under ``recognition/{source}/{stream}/…``.
+"""
+
+from __future__ import annotations
+
+import re
+
+_CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+ALL_JOINT_STATES = "*/*/joint_states"
+ALL_RECOGNITION = "recognition/**"
+ALL_ERRORS = "**/errors"
+ALL_SERVICES = "service/**"
+#: What the recorder subscribes to by default: every key of this system.
+SYSTEM_KEYS = ("robot/**", "mocap/**", "recognition/**", "prediction/**", "service/**")
+
+
+def chunk(value: str, what: str = "key chunk") -> str:
+    """Validate one key chunk (robot id, stream, primitive, service name)."""
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise ValueError(f"{what} must be letters, digits, '_', '-' or '.', got {value!r}")
+    return value
+
+
+def joint_states(robot: str) -> str:
+    return f"robot/{chunk(robot, 'robot id')}/joint_states"
+
+
+def joint_commands(robot: str) -> str:
+    return f"robot/{chunk(robot, 'robot id')}/joint_commands"
+
+
+def perform(robot: str) -> str:
+    return f"robot/{chunk(robot, 'robot id')}/perform"
+
+
+def events(robot: str) -> str:
+    return f"robot/{chunk(robot, 'robot id')}/events"
+
+
+def mocap_joint_states(stream: str) -> str:
+    return f"mocap/{chunk(stream, 'stream name')}/joint_states"
+
+
+def recognition(source: str, stream: str, primitive: str) -> str:
+    return f"recognition/{chunk(source, 'source')}/{chunk(stream, 'stream')}/{chunk(primitive, 'primitive')}"
+
+
+def recognition_events(source: str, stream: str, primitive: str) -> str:
+    return recognition(source, stream, primitive) + "/events"
+
+
+def prediction(source: str, stream: str, primitive: str) -> str:
+    return f"prediction/{chunk(source, 'source')}/{chunk(stream, 'stream')}/{chunk(primitive, 'primitive')}"
+
+
+def service_token(name: str, instance: str) -> str:
+    return f"service/{chunk(name, 'service name')}/{chunk(instance, 'instance')}"
+
+
+def service_stats(name: str, instance: str) -> str:
+    return service_token(name, instance) + "/stats"
+
+
+def errors(prefix: str) -> str:
+    """The errors key beside a prefix, e.g. ``robot/ares/errors`` or ``service/classifier/jab/errors``."""
+    return f"{prefix.rstrip('/')}/errors"
+
+
+def stream_of(joint_states_key: str) -> tuple[str, str]:
+    """``robot/ares/joint_states`` -> ``("robot", "ares")``; raises ValueError for other keys."""
+    parts = str(joint_states_key).split("/")
+    if len(parts) != 3 or parts[2] != "joint_states":
+        raise ValueError(f"not a joint_states key: {joint_states_key!r}")
+    return parts[0], parts[1]

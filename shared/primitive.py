@@ -1,0 +1,212 @@
+"""The primitive model (paper §III): a behavior as a few exemplar trajectories, and its JSON file.
+
+A primitive file is diffable JSON validated by :class:`Primitive` (pydantic); its JSON Schema is
+committed at ``shared/schemas/primitive.schema.json``. Every exemplar stores, per DOF, the
+``rbf_count`` coefficients of eqs. 1–6, its adverb point (e.g. the effector's target xyz) and its
+duration; variations come from :mod:`shared.interpolation`.
+
+Usage::
+
+    jab = Primitive.load("models/primitives/jab.json")
+    coeffs, duration = jab.variation([0.45, -0.1, 1.45])    # (dofs, k), seconds
+    angles = jab.trajectory([0.45, -0.1, 1.45], t=np.linspace(0, 1, 50))  # (50, dofs)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from shared import rbf
+from shared.interpolation import AdverbInterpolator
+
+NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class PrimitiveFileError(ValueError):
+    """A primitive file that cannot be read or does not validate; the message names the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class Adverb(_Strict):
+    """One mixing parameter and the range its exemplars span."""
+
+    name: str = Field(pattern=NAME_PATTERN, description="e.g. target_x")
+    min: FiniteFloat
+    max: FiniteFloat
+    unit: str = Field(default="m", description="unit of the adverb, e.g. m for a target position")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Adverb:
+        if self.max < self.min:
+            raise ValueError(f"max ({self.max}) is below min ({self.min})")
+        return self
+
+
+class Exemplar(_Strict):
+    """One recorded or authored instance of the behavior."""
+
+    adverbs: list[FiniteFloat] = Field(description="adverb values, in the order of Primitive.adverbs")
+    duration_s: FiniteFloat = Field(gt=0, description="duration of the movement in seconds")
+    coefficients: list[list[FiniteFloat]] = Field(description="[dof][k] RBF coefficients, radians")
+    source: str = Field(default="", description="where the exemplar came from (script, mocap file and frames)")
+
+
+class Precondition(_Strict):
+    """The posture a primitive must start from (§IV-B)."""
+
+    posture: str = Field(default="guard", pattern=NAME_PATTERN, description="name of the posture")
+    joints: dict[str, FiniteFloat] = Field(default_factory=dict, description="DOF name -> angle (rad)")
+    tolerance_rad: FiniteFloat = Field(default=0.05, gt=0, description="max |error| per DOF to count as achieved")
+
+
+class Primitive(_Strict):
+    """A perceptuo-motor primitive: exemplars of one behavior over a set of DOFs."""
+
+    format: Literal["ares-primitive"] = "ares-primitive"
+    schema_version: Literal[1] = 1
+    name: str = Field(pattern=NAME_PATTERN)
+    version: int = Field(default=1, ge=1)
+    description: str = ""
+    robot: str = Field(default="ares", description="robot model the DOF names refer to")
+    dofs: list[str] = Field(min_length=1, description="DOF (hinge) names, in coefficient order")
+    rbf_count: int = Field(default=rbf.DEFAULT_RBF_COUNT, ge=2, le=1000)
+    effector: str | None = Field(default=None, description="site whose position the adverbs describe")
+    adverbs: list[Adverb] = Field(min_length=1)
+    exemplars: list[Exemplar] = Field(min_length=2)
+    precondition: Precondition = Field(default_factory=Precondition)
+
+    @field_validator("dofs")
+    @classmethod
+    def _unique_dofs(cls, dofs: list[str]) -> list[str]:
+        seen: set[str] = set()
+        for d in dofs:
+            if d in seen:
+                raise ValueError(f"DOF {d!r} is listed twice")
+            seen.add(d)
+        return dofs
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Primitive:
+        names = [a.name for a in self.adverbs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"adverbs: duplicate adverb names in {names}")
+        for i, ex in enumerate(self.exemplars):
+            if len(ex.adverbs) != len(self.adverbs):
+                raise ValueError(
+                    f"exemplars.{i}.adverbs: {len(ex.adverbs)} values for {len(self.adverbs)} adverbs {names}"
+                )
+            if len(ex.coefficients) != len(self.dofs):
+                raise ValueError(f"exemplars.{i}.coefficients: {len(ex.coefficients)} rows for {len(self.dofs)} dofs")
+            for d, row in enumerate(ex.coefficients):
+                if len(row) != self.rbf_count:
+                    raise ValueError(
+                        f"exemplars.{i}.coefficients.{d} ({self.dofs[d]}): {len(row)} values, rbf_count is {self.rbf_count}"
+                    )
+            for a, (value, adverb) in enumerate(zip(ex.adverbs, self.adverbs)):
+                if not (adverb.min - 1e-9 <= value <= adverb.max + 1e-9):
+                    raise ValueError(
+                        f"exemplars.{i}.adverbs.{a} ({adverb.name}={value}) is outside [{adverb.min}, {adverb.max}]"
+                    )
+        return self
+
+    # ----------------------------------------------------------------------------------- I/O
+    @classmethod
+    def load(cls, path: str | Path) -> Primitive:
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise PrimitiveFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+        return cls.from_json(text, origin=str(path))
+
+    @classmethod
+    def from_json(cls, text: str | bytes, origin: str = "<primitive>") -> Primitive:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise PrimitiveFileError(f"{origin}: not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise PrimitiveFileError(f"{origin}: {format_validation_error(exc)}") from None
+
+    def to_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), indent=1) + "\n"
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(self.to_json(), encoding="utf-8")
+        tmp.replace(path)
+        return path
+
+    @cached_property
+    def content_hash(self) -> str:
+        """SHA-256 of the canonical JSON: the cache key of anything derived from this model."""
+        canonical = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    # ---------------------------------------------------------------------------------- math
+    @property
+    def adverb_names(self) -> list[str]:
+        return [a.name for a in self.adverbs]
+
+    @property
+    def adverb_ranges(self) -> np.ndarray:
+        """(S, 2) array of [min, max] per adverb."""
+        return np.array([[a.min, a.max] for a in self.adverbs])
+
+    @cached_property
+    def coefficient_array(self) -> np.ndarray:
+        """(exemplars, dofs, k) coefficients."""
+        return np.array([ex.coefficients for ex in self.exemplars], dtype=np.float64)
+
+    @cached_property
+    def exemplar_adverbs(self) -> np.ndarray:
+        return np.array([ex.adverbs for ex in self.exemplars], dtype=np.float64)
+
+    @cached_property
+    def durations(self) -> np.ndarray:
+        return np.array([ex.duration_s for ex in self.exemplars], dtype=np.float64)
+
+    @cached_property
+    def interpolator(self) -> AdverbInterpolator:
+        """Interpolates the flattened coefficients and, as the last value, the duration."""
+        n = len(self.exemplars)
+        values = np.hstack([self.coefficient_array.reshape(n, -1), self.durations[:, None]])
+        return AdverbInterpolator(self.exemplar_adverbs, values, adverb_names=self.adverb_names)
+
+    def variation(self, adverbs: np.ndarray) -> tuple[np.ndarray, float]:
+        """Coefficients (dofs, k) and duration (s) of the movement at an adverb point."""
+        blended = self.interpolator(np.asarray(adverbs, dtype=np.float64))
+        return blended[:-1].reshape(len(self.dofs), self.rbf_count), float(blended[-1])
+
+    def trajectory(self, adverbs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Joint angles (len(t), dofs) at normalized times t of the variation at an adverb point."""
+        coeffs, _ = self.variation(adverbs)
+        return rbf.evaluate(coeffs, t)
+
+    def exemplar_trajectory(self, index: int, t: np.ndarray) -> np.ndarray:
+        return rbf.evaluate(self.coefficient_array[index], t)
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """One line per problem, each naming the field path, e.g. ``exemplars.3.duration_s: ...``."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(x) for x in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc else msg)
+    return "; ".join(parts)

@@ -1,0 +1,147 @@
+"""What every service process shares: logging, one Zenoh session, a liveliness token, SIGTERM,
+error reports and stats. A service subclasses :class:`Service` and fills in ``start`` and ``step``.
+
+Usage::
+
+    class Simulator(Service):
+        name = "simulator"
+        def start(self): ...        # declare publishers / subscribers
+        def step(self) -> float:    # one unit of work; returns seconds to wait before the next
+            ...
+
+    def main(argv=None) -> int:
+        return Simulator(load_config(SimConfig, argv, prog="ares sim")).run()
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections import Counter
+
+import zenoh
+
+from shared import keys
+from shared.bus import open_session
+from shared.codec import encode_message
+from shared.config import ServiceConfig
+from shared.messages import ErrorReport, ServiceStats
+
+ERROR_REPORT_INTERVAL_S = 1.0
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)-7s %(name)s: %(message)s")
+    logging.getLogger().setLevel(level.upper())
+
+
+class Service:
+    """Lifecycle of one service process; see the module docstring."""
+
+    name: str = "service"
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.instance = config.instance or f"{socket.gethostname()}-{os.getpid()}"
+        self.log = logging.getLogger(f"ares.{self.name}")
+        self.stop_event = threading.Event()
+        self.counters: Counter[str] = Counter()
+        self.gauges: dict[str, float] = {}
+        self.session: zenoh.Session | None = None
+        self._started_wall = time.time()
+        self._error_pub: zenoh.Publisher | None = None
+        self._stats_pub: zenoh.Publisher | None = None
+        self._last_error: dict[tuple[str, str], tuple[float, int]] = {}
+        self._error_lock = threading.Lock()
+        self._token = None
+
+    # --------------------------------------------------------------- to override
+    @property
+    def errors_key(self) -> str:
+        return keys.errors(keys.service_token(self.name, self.instance))
+
+    def start(self) -> None:
+        """Declare publishers, subscribers and queryables."""
+
+    def step(self) -> float:
+        """One unit of work in the main thread; returns how long to wait before the next."""
+        return 0.1
+
+    def shutdown(self) -> None:
+        """Release resources; called once after the main loop ends."""
+
+    # --------------------------------------------------------------- lifecycle
+    def run(self) -> int:
+        setup_logging(self.config.log_level)
+        self._install_signal_handlers()
+        self.session = open_session(self.config)
+        try:
+            self._token = self.session.liveliness().declare_token(keys.service_token(self.name, self.instance))
+            self._error_pub = self.session.declare_publisher(self.errors_key)
+            self._stats_pub = self.session.declare_publisher(keys.service_stats(self.name, self.instance))
+            self.start()
+            self.log.info("%s %s running", self.name, self.instance)
+            next_stats = time.monotonic() + self.config.stats_period_s
+            while not self.stop_event.is_set():
+                wait = self.step()
+                if self.config.stats_period_s > 0 and time.monotonic() >= next_stats:
+                    self.publish_stats()
+                    next_stats = time.monotonic() + self.config.stats_period_s
+                if wait > 0:
+                    self.stop_event.wait(wait)
+        finally:
+            self.log.info("%s %s stopping", self.name, self.instance)
+            try:
+                self.shutdown()
+            finally:
+                self.publish_stats()
+                if self._token is not None:
+                    self._token.undeclare()
+                self.session.close()
+        return 0
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def _install_signal_handlers(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+
+        def handler(signum, _frame):
+            self.log.info("received %s", signal.Signals(signum).name)
+            self.stop()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    # --------------------------------------------------------------- reporting
+    def report_error(self, code: str, detail: str, key: str = "") -> None:
+        """Count, log and publish a rejected input; repeats of one (code, key) fold into one report a second."""
+        self.counters[f"error.{code}"] += 1
+        now = time.monotonic()
+        with self._error_lock:
+            last, folded = self._last_error.get((code, key), (0.0, 0))
+            if now - last < ERROR_REPORT_INTERVAL_S:
+                self._last_error[(code, key)] = (last, folded + 1)
+                return
+            self._last_error[(code, key)] = (now, 0)
+        self.log.warning("rejected input on %s: %s: %s", key or "-", code, detail)
+        if self._error_pub is not None:
+            report = ErrorReport(service=self.name, instance=self.instance, key=key, code=code,
+                                 detail=detail, wall_time=time.time(), count=folded + 1)
+            self._error_pub.put(encode_message(report))
+
+    def publish_stats(self) -> None:
+        if self._stats_pub is None:
+            return
+        stats = ServiceStats(service=self.name, instance=self.instance, wall_time=time.time(),
+                             uptime_s=time.time() - self._started_wall, counters=dict(self.counters),
+                             gauges=dict(self.gauges))
+        try:
+            self._stats_pub.put(encode_message(stats))
+        except zenoh.ZError:  # session already closing
+            pass

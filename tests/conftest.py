@@ -1,0 +1,106 @@
+"""Fixtures shared by every test: free loopback ports and a real Zenoh router on one of them."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def endpoint() -> str:
+    """A fresh tcp/127.0.0.1:<port> endpoint."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def router(endpoint: str) -> Iterator[str]:
+    """A Zenoh router session in this process; yields its endpoint."""
+    from shared.bus import open_router
+
+    session = open_router(endpoint)
+    try:
+        yield endpoint
+    finally:
+        session.close()
+
+
+@pytest.fixture
+def bus(router: str):
+    """A peer session connected to the test router."""
+    from shared.bus import client_config, open_session
+
+    session = open_session(client_config(router))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+class ServiceProcess:
+    """A service started as a real subprocess (``python -m ...``), stopped with SIGTERM."""
+
+    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
+        self.args = args
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.proc = subprocess.Popen([sys.executable, *args], cwd=REPO, env=full_env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def terminate(self, timeout: float = 20.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise
+
+    def output(self) -> str:
+        return self.proc.stdout.read() if self.proc.stdout and self.proc.poll() is not None else ""
+
+
+@pytest.fixture
+def spawn() -> Iterator:
+    """Start service subprocesses; every one still running is terminated at the end of the test."""
+    started: list[ServiceProcess] = []
+
+    def _spawn(*args: str, env: dict[str, str] | None = None) -> ServiceProcess:
+        sp = ServiceProcess(list(args), env)
+        started.append(sp)
+        return sp
+
+    yield _spawn
+    for sp in started:
+        if sp.alive():
+            try:
+                sp.terminate()
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
