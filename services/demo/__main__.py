@@ -1,0 +1,5 @@
+import sys
+
+from services.demo.main import main
+
+sys.exit(main())

@@ -1,0 +1,84 @@
+import json
+
+import jsonschema
+
+import numpy as np
+import pytest
+
+from services.demo.main import synthetic_primitive
+from shared.primitive import Primitive, PrimitiveFileError
+from shared.schemas import all_models, schema_path, schema_text
+
+
+@pytest.fixture
+def prim() -> Primitive:
+    return synthetic_primitive()
+
+
+def test_round_trip_is_lossless(prim, tmp_path):
+    path = prim.save(tmp_path / "reach.json")
+    again = Primitive.load(path)
+    assert again == prim
+    assert again.content_hash == prim.content_hash
+    np.testing.assert_array_equal(again.coefficient_array, prim.coefficient_array)
+
+
+def test_variation_reproduces_exemplars(prim):
+    t = np.linspace(0, 1, 30)
+    for i, ex in enumerate(prim.exemplars):
+        coeffs, duration = prim.variation(ex.adverbs)
+        np.testing.assert_allclose(coeffs, prim.coefficient_array[i], atol=1e-10)
+        assert duration == pytest.approx(ex.duration_s, abs=1e-10)
+        np.testing.assert_allclose(prim.trajectory(ex.adverbs, t), prim.exemplar_trajectory(i, t), atol=1e-9)
+
+
+def _mutated(prim: Primitive, edit) -> str:
+    data = json.loads(prim.to_json())
+    edit(data)
+    return json.dumps(data)
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda d: d["exemplars"][1].__setitem__("duration_s", -1), "exemplars.1.duration_s"),
+        (lambda d: d["exemplars"][2]["coefficients"][0].pop(), "exemplars.2.coefficients.0 (r_shoulder_y)"),
+        (lambda d: d["exemplars"][0]["adverbs"].append(0.5), "exemplars.0.adverbs"),
+        (lambda d: d["exemplars"][3]["adverbs"].__setitem__(0, 7.0), "exemplars.3.adverbs.0 (height=7.0)"),
+        (lambda d: d.__setitem__("dofs", ["a", "a", "b"]), "listed twice"),
+        (lambda d: d.__setitem__("name", "Bad Name"), "name"),
+        (lambda d: d.__setitem__("colour", "red"), "colour"),
+        (lambda d: d["adverbs"][0].__setitem__("max", -5), "adverbs.0"),
+        (lambda d: d.__setitem__("exemplars", d["exemplars"][:1]), "exemplars"),
+    ],
+)
+def test_validation_errors_name_the_field(prim, edit, field):
+    with pytest.raises(PrimitiveFileError) as info:
+        Primitive.from_json(_mutated(prim, edit), origin="reach.json")
+    assert field in str(info.value) and str(info.value).startswith("reach.json: ")
+
+
+def test_non_finite_and_non_json_are_rejected(prim, tmp_path):
+    text = prim.to_json().replace('"duration_s": 0.5', '"duration_s": NaN', 1)
+    with pytest.raises(PrimitiveFileError, match="duration_s"):
+        Primitive.from_json(text)
+    bad = tmp_path / "broken.json"
+    bad.write_text('{"name": "x",')
+    with pytest.raises(PrimitiveFileError, match=r"broken.json: not valid JSON: line 1"):
+        Primitive.load(bad)
+    with pytest.raises(PrimitiveFileError, match="cannot read"):
+        Primitive.load(tmp_path / "missing.json")
+
+
+def test_committed_schemas_match_the_models():
+    for name, model in all_models().items():
+        assert schema_path(name).read_text() == schema_text(model), f"regenerate: python -m shared.schemas ({name})"
+
+
+def test_primitive_schema_accepts_a_file_and_rejects_a_broken_one(prim):
+    schema = json.loads(schema_path("primitive").read_text())
+    jsonschema.validate(json.loads(prim.to_json()), schema)
+    broken = json.loads(prim.to_json())
+    broken["exemplars"][0]["duration_s"] = "slow"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(broken, schema)
