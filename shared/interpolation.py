@@ -133,7 +133,6 @@ class AdverbInterpolator:
         self._radius = radius
         self._max_extrapolation = float(max_extrapolation)
         self._values = np.ascontiguousarray(vals)
-        self._point_shape = (s,)
         self._out_shape = (vals.shape[1],)
         header = np.array([n, s, vals.shape[1], radius, max_extrapolation], dtype=np.float64)
         self._blob = np.ascontiguousarray(
@@ -188,21 +187,25 @@ class AdverbInterpolator:
 
     def weights(self, p: np.ndarray) -> np.ndarray:
         """Cardinal weights (N,) of the exemplars at adverb point p; they sum to 1."""
-        point = self._as_point(p)
+        point = np.ascontiguousarray(self._as_point(p))
         w = np.empty(self._n)
         self._raise_for(_cardinal_weights(self._blob, point, w), point)
         return w
 
     def __call__(self, p: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Blended values (M,) at adverb point p, written into ``out`` if given."""
-        # Checks are written for speed: this is called per movement and benchmarked at ~2 µs.
-        if type(p) is not np.ndarray or p.dtype is not _F64 or p.shape != self._point_shape:
-            p = self._as_point(p)
+        # Kept lean because it is benchmarked at ~2 µs: the compiled kernel has an explicit
+        # float64-vector signature and checks the shapes itself, so the common case costs one
+        # dispatch; anything else (lists, ints, wrong shapes) takes the slow path below.
         if out is None:
             out = np.empty(self._m)
-        elif type(out) is not np.ndarray or out.dtype is not _F64 or out.shape != self._out_shape:
-            raise InterpolationError(f"out must be a float64 array of shape ({self._m},)")
-        status = _cardinal_blend(self._blob, p, out)
+        try:
+            status = _cardinal_blend(self._blob, p, out)
+        except TypeError:
+            p = self._as_point(p)
+            if not (isinstance(out, np.ndarray) and out.dtype == _F64 and out.shape == self._out_shape):
+                raise InterpolationError(f"out must be a float64 array of shape ({self._m},)") from None
+            status = _cardinal_blend(self._blob, p, np.ascontiguousarray(out))
         if status:
             self._raise_for(status, p)
         return out
@@ -215,6 +218,10 @@ class AdverbInterpolator:
         return p
 
     def _raise_for(self, status: int, point: np.ndarray) -> None:
+        if status == 3:
+            raise InterpolationError(f"adverb point must have shape ({self._s},), got {np.shape(point)}")
+        if status == 4:
+            raise InterpolationError(f"out must be a float64 array of shape ({self._m},)")
         if status == 1:
             raise InterpolationError(f"adverb point contains NaN or inf: {point.tolist()}")
         if status == 2:
@@ -229,28 +236,6 @@ class AdverbInterpolator:
         return point
 
 
-@numba.njit(cache=True, fastmath=_FAST)
-def _cardinal_blend(blob: np.ndarray, p: np.ndarray, out: np.ndarray) -> int:
-    """Blend of the exemplar values at p into out (M,). Returns 0 ok, 1 non-finite, 2 out of range."""
-    n = int(blob[_H_N])
-    m = int(blob[_H_M])
-    w = np.empty(n)
-    status = _cardinal_weights(blob, p, w)
-    if status != 0:
-        return status
-    o_values = _values_offset(blob)
-    values = blob[o_values: o_values + n * m].reshape((n, m))
-    for c in range(m):
-        out[c] = 0.0
-    # Row-wise accumulation over contiguous rows vectorizes well.
-    for i in range(n):
-        wi = w[i]
-        row = values[i]
-        for c in range(m):
-            out[c] += wi * row[c]
-    return 0
-
-
 @numba.njit(cache=True)
 def _values_offset(blob: np.ndarray) -> int:
     n = int(blob[_H_N])
@@ -258,7 +243,7 @@ def _values_offset(blob: np.ndarray) -> int:
     return _HEADER + 3 * s + (s + 1) * n + n * n + n * s
 
 
-@numba.njit(cache=True, fastmath=_FAST)
+@numba.njit("int64(float64[::1], float64[::1], float64[::1])", cache=True, fastmath=_FAST)
 def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
     """Cardinal weights of the exemplars at p into w. Returns 0 ok, 1 non-finite, 2 out of range."""
     n = int(blob[_H_N])
@@ -302,4 +287,33 @@ def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
             row = o_radial + j * n
             for i in range(n):
                 w[i] += k * blob[row + i]
+    return 0
+
+
+@numba.njit("int64(float64[::1], float64[::1], float64[::1])", cache=True, fastmath=_FAST)
+def _cardinal_blend(blob: np.ndarray, p: np.ndarray, out: np.ndarray) -> int:
+    """Blend of the exemplar values at p into out (M,).
+
+    Returns 0 ok, 1 non-finite point, 2 out of range, 3 wrong point length, 4 wrong out length.
+    """
+    n = int(blob[_H_N])
+    m = int(blob[_H_M])
+    if p.shape[0] != int(blob[_H_S]):
+        return 3
+    if out.shape[0] != m:
+        return 4
+    w = np.empty(n)
+    status = _cardinal_weights(blob, p, w)
+    if status != 0:
+        return status
+    o_values = _values_offset(blob)
+    values = blob[o_values: o_values + n * m].reshape((n, m))
+    for c in range(m):
+        out[c] = 0.0
+    # Row-wise accumulation over contiguous rows vectorizes well.
+    for i in range(n):
+        wi = w[i]
+        row = values[i]
+        for c in range(m):
+            out[c] += wi * row[c]
     return 0
