@@ -1,0 +1,173 @@
+"""The controller of Fig. 3 as one pure object: director + defensive posture + one module per
+primitive + motor controller, driven by the simulator's clock. The service only wires it to Zenoh.
+
+Every joint_states frame is one control tick: :meth:`Controller.tick` returns the merged joint
+command for that stamp and the events it caused. :meth:`Controller.submit` handles a perform
+request; if the robot is idle in the guard the movement starts at once (at the latest sim stamp)
+and the first command is returned with the reply, so it can go out without waiting for a tick.
+Thread-safe: the query and the subscriber callbacks may call in from different threads.
+
+Usage::
+
+    ctl = Controller(modules, DefensivePosture(guard, 0.05, mask), n_dofs=132)
+    out = ctl.tick(stamp, measured_q)      # out.command (132,) or None, out.events
+    res = ctl.submit(payload_bytes)        # res.reply, res.events, res.command
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.control.arbitration import MotorController
+from shared.control.director import Director, Pending
+from shared.control.playback import Movement
+from shared.control.posture import DefensivePosture
+from shared.control.primitive_module import PrimitiveModule
+from shared.messages import ControllerEvent, PerformReply
+
+DEFENSIVE_PRIORITY = 0
+CLOCK_BACK_TOLERANCE_S = 1e-6
+
+
+@dataclass
+class TickOutput:
+    command: np.ndarray | None
+    events: list[ControllerEvent] = field(default_factory=list)
+    stamp: float = 0.0
+
+
+@dataclass
+class SubmitOutput:
+    reply: PerformReply
+    events: list[ControllerEvent] = field(default_factory=list)
+    command: np.ndarray | None = None
+    stamp: float | None = None
+
+
+class Controller:
+    def __init__(self, modules: Mapping[str, PrimitiveModule], defensive: DefensivePosture, n_dofs: int, *,
+                 posture_name: str = "guard", max_queue: int = 8) -> None:
+        self.director = Director(modules, max_queue=max_queue)
+        self.defensive = defensive
+        self.posture_name = posture_name
+        self.motor = MotorController(n_dofs)
+        self.n_dofs = n_dofs
+        self.active: Movement | None = None
+        self.last_stamp: float | None = None
+        self.last_measured: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ requests
+    def submit(self, payload: bytes | str | None) -> SubmitOutput:
+        with self._lock:
+            reply, pending = self.director.submit(payload, self.last_stamp,
+                                                  self.active.id if self.active else None)
+            if pending is None:
+                event = ControllerEvent(kind="rejected", id=reply.id, primitive=reply.primitive,
+                                        sim_time=self.last_stamp or 0.0, code=reply.code, detail=reply.reason or "")
+                return SubmitOutput(reply, [event])
+            events = [self._event("accepted", pending)]
+            out = SubmitOutput(reply, events)
+            if self.active is None and self.last_stamp is not None:
+                started = self._maybe_start(self.last_stamp)
+                if started is not None:
+                    events.append(started)
+                    out.command = self._merge(self.last_stamp)
+                    out.stamp = self.last_stamp
+            return out
+
+    # ------------------------------------------------------------------ control tick
+    def tick(self, stamp: float, measured: np.ndarray) -> TickOutput:
+        measured = np.asarray(measured, dtype=np.float64)
+        if measured.shape != (self.n_dofs,):
+            raise ValueError(f"measured state has shape {measured.shape}, expected ({self.n_dofs},)")
+        with self._lock:
+            events: list[ControllerEvent] = []
+            if self.last_stamp is not None and stamp < self.last_stamp - CLOCK_BACK_TOLERANCE_S:
+                # The simulator was reset: whatever was playing no longer matches the robot.
+                if self.active is not None:
+                    events.append(self._movement_event("preempted", self.active, stamp,
+                                                       detail=f"sim clock went back from {self.last_stamp:.4f} s"))
+                    self.active = None
+                self.motor.last = None
+                self.defensive.engage(stamp, measured)
+            elif self.last_stamp is None:
+                self.defensive.engage(stamp, measured)  # start-up: from wherever the robot is
+            self.last_stamp = float(stamp)
+            self.last_measured = measured.copy()
+
+            finishing = None
+            if self.active is not None and self.active.is_finished(stamp):
+                finishing, self.active = self.active, None
+                events.append(self._movement_event("finished", finishing, stamp))
+            if self.active is None and not self.defensive.engaged:
+                current = self.motor.last if self.motor.last is not None else measured
+                if finishing is not None:
+                    current = current.copy()
+                    current[finishing.index] = finishing.positions(stamp)
+                self.defensive.engage(stamp, current)
+            if self.active is None:
+                was = self.defensive.achieved
+                if self.defensive.observe(stamp, measured):
+                    kind = "posture_achieved" if self.defensive.achieved else "posture_lost"
+                    if was or self.defensive.achieved:
+                        events.append(ControllerEvent(kind=kind, primitive=self.posture_name, sim_time=stamp,
+                                                      detail=f"max error {self.defensive.last_error_rad:.4f} rad, "
+                                                      f"tolerance {self.defensive.tolerance_rad} rad"))
+                started = self._maybe_start(stamp)
+                if started is not None:
+                    events.append(started)
+            command = self._merge(stamp, finishing)
+            return TickOutput(command, events, float(stamp))
+
+    def stop(self) -> list[ControllerEvent]:
+        """Controller shutting down: the active movement and queued requests are preempted."""
+        with self._lock:
+            t = self.last_stamp or 0.0
+            events = []
+            if self.active is not None:
+                events.append(self._movement_event("preempted", self.active, t, detail="controller stopping"))
+                self.active = None
+            for p in self.director.drain():
+                events.append(self._event("preempted", p, t, detail="controller stopping before it started"))
+            return events
+
+    @property
+    def queue_length(self) -> int:
+        return len(self.director.queue)
+
+    # ------------------------------------------------------------------ internals
+    def _maybe_start(self, stamp: float) -> ControllerEvent | None:
+        pending = self.director.next_ready(self.posture_name, self.defensive.achieved)
+        if pending is None:
+            return None
+        self.active = pending.module.activate(pending.plan, stamp, pending.id)
+        self.defensive.disengage()
+        return self._movement_event("started", self.active, stamp)
+
+    def _merge(self, stamp: float, finishing: Movement | None = None) -> np.ndarray | None:
+        self.motor.offer("defensive_posture", DEFENSIVE_PRIORITY, self.defensive.command(stamp))
+        for mv in (finishing, self.active):
+            if mv is not None:  # a finishing movement sends its final pose on its last tick
+                module = self.director.modules[mv.primitive]
+                self.motor.offer(mv.primitive, module.priority, mv.positions(stamp), mv.index)
+        command, _ = self.motor.resolve()
+        return command
+
+    def _event(self, kind: str, p: Pending, sim_time: float | None = None, detail: str = "") -> ControllerEvent:
+        return ControllerEvent(kind=kind, id=p.id, primitive=p.module.name,
+                               sim_time=(self.last_stamp or 0.0) if sim_time is None else sim_time,
+                               duration_s=p.plan.duration_s, params=[float(x) for x in p.plan.params],
+                               target=None if p.plan.target is None else [float(x) for x in p.plan.target],
+                               detail=detail)
+
+    def _movement_event(self, kind: str, mv: Movement, stamp: float, detail: str = "") -> ControllerEvent:
+        if kind == "finished" and not detail:
+            detail = f"ran {stamp - mv.start_time:.4f} s of {mv.duration_s:.4f} s requested"
+        return ControllerEvent(kind=kind, id=mv.id, primitive=mv.primitive, sim_time=float(stamp),
+                               duration_s=mv.duration_s, start_time=mv.start_time, params=mv.params,
+                               target=mv.target, detail=detail)

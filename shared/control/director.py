@@ -1,0 +1,98 @@
+"""The *director* (§IV-A): a reactive planner that validates perform requests, queues them,
+and activates the next one when its primitive's precondition (the guard) holds.
+
+Usage::
+
+    director = Director(modules, max_queue=8)
+    reply, pending = director.submit(payload_bytes, sim_time=t)   # reply: accepted + id, or rejected
+    nxt = director.next_ready("guard", achieved=True)              # Pending or None
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import uuid
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from shared.codec import CodecError, decode_message
+from shared.control.primitive_module import Plan, PrimitiveModule, Rejection
+from shared.messages import PerformReply, PerformRequest
+
+
+@dataclass
+class Pending:
+    id: str
+    request: PerformRequest
+    plan: Plan
+    module: PrimitiveModule
+
+
+class Director:
+    def __init__(self, modules: Mapping[str, PrimitiveModule], max_queue: int = 8) -> None:
+        if max_queue < 1:
+            raise ValueError("max_queue must be ≥ 1")
+        self.modules = dict(modules)
+        self.max_queue = max_queue
+        self.queue: deque[Pending] = deque()
+        self._ids = itertools.count(1)
+        self._prefix = uuid.uuid4().hex[:6]
+
+    def _new_id(self) -> str:
+        return f"{self._prefix}-{next(self._ids)}"
+
+    def submit(self, payload: bytes | str | None, sim_time: float | None = None,
+               active_id: str | None = None) -> tuple[PerformReply, Pending | None]:
+        """Validate, plan and queue one request; never raises for bad input."""
+        guess_id, guess_primitive = _peek(payload)
+        try:
+            if payload is None or len(payload) == 0:
+                raise Rejection("malformed", "empty perform request: send a PerformRequest JSON object")
+            try:
+                request = decode_message(PerformRequest, payload)
+            except CodecError as exc:
+                raise Rejection("malformed", str(exc)) from None
+            guess_id, guess_primitive = request.id or guess_id, request.primitive
+            module = self.modules.get(request.primitive)
+            if module is None:
+                raise Rejection("unknown_primitive", f"unknown primitive {request.primitive!r}; "
+                                f"known: {', '.join(sorted(self.modules))}")
+            if request.id is not None and (request.id == active_id or any(p.id == request.id for p in self.queue)):
+                raise Rejection("malformed", f"id {request.id!r} is already queued or running")
+            plan = module.plan(request)
+            if len(self.queue) >= self.max_queue:
+                raise Rejection("queue_full", f"{len(self.queue)} requests are already queued (max {self.max_queue})")
+        except Rejection as rej:
+            return PerformReply(accepted=False, id=guess_id or "", primitive=guess_primitive or "", code=rej.code,
+                                reason=rej.reason, sim_time=sim_time), None
+        pending = Pending(request.id or self._new_id(), request, plan, module)
+        self.queue.append(pending)
+        reply = PerformReply(accepted=True, id=pending.id, primitive=module.name, duration_s=plan.duration_s,
+                             params=[float(x) for x in plan.params], queue_position=len(self.queue) - 1,
+                             sim_time=sim_time)
+        return reply, pending
+
+    def next_ready(self, posture: str, achieved: bool) -> Pending | None:
+        """Pop the oldest request if its primitive's precondition holds (FIFO: no overtaking)."""
+        if self.queue and self.queue[0].module.precondition(posture, achieved):
+            return self.queue.popleft()
+        return None
+
+    def drain(self) -> list[Pending]:
+        out = list(self.queue)
+        self.queue.clear()
+        return out
+
+
+def _peek(payload: bytes | str | None) -> tuple[str, str]:
+    """Best-effort id and primitive of a request that may not validate (for the rejection reply)."""
+    try:
+        data = json.loads(payload) if payload else None
+    except (ValueError, TypeError):
+        return "", ""
+    if not isinstance(data, dict):
+        return "", ""
+    rid, prim = data.get("id"), data.get("primitive")
+    return (rid if isinstance(rid, str) and len(rid) <= 128 else ""), (prim if isinstance(prim, str) and len(prim) <= 128 else "")

@@ -1,0 +1,290 @@
+"""The controller's pure modules on the real Ares model: posture, IK, playback timing,
+arbitration, director validation, and the composed controller ticked on a sim clock."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared import ares, rbf
+from shared.codec import encode_message
+from shared.control.arbitration import MotorController
+from shared.control.controller import Controller
+from shared.control.ik import Task, solve_ik
+from shared.control.playback import Movement
+from shared.control.posture import DefensivePosture, Posture
+from shared.control.primitive_module import PlanSettings, PrimitiveModule
+from shared.control.profiles import min_jerk, min_jerk_rate
+from shared.messages import PerformRequest
+from shared.primitive import Primitive
+from shared.robot import Robot
+
+REPO = Path(__file__).resolve().parents[2]
+PRIMS = REPO / "models" / "primitives"
+NAMES = ("jab", "hook", "elbow", "shield", "uppercut")
+
+
+@pytest.fixture(scope="module")
+def robot() -> Robot:
+    return Robot.load()
+
+
+@pytest.fixture(scope="module")
+def guard() -> Posture:
+    return Posture.load(PRIMS / "guard.json")
+
+
+@pytest.fixture(scope="module")
+def primitives() -> dict[str, Primitive]:
+    return {n: Primitive.load(PRIMS / f"{n}.json") for n in NAMES}
+
+
+def make_controller(robot, guard, primitives, max_queue=4, lookahead_s=0.0) -> Controller:
+    q_guard = guard.vector(ares.DOF_NAMES)
+    settings = PlanSettings(lookahead_s=lookahead_s)
+    modules = {n: PrimitiveModule(p, q_guard, ares.DOF_NAMES, robot=robot, settings=settings)
+               for n, p in primitives.items()}
+    defensive = DefensivePosture(q_guard, guard.tolerance_rad, guard.mask(ares.DOF_NAMES))
+    return Controller(modules, defensive, ares.DOF_COUNT, max_queue=max_queue)
+
+
+# ----------------------------------------------------------------------------- primitive files
+def test_primitive_files_are_what_the_script_makes(robot):
+    """Regenerate in memory: every file matches the committed one (numbers to 1e-7 rad)."""
+    sys.path.insert(0, str(PRIMS))
+    try:
+        import author
+    finally:
+        sys.path.remove(str(PRIMS))
+    lines: list[str] = []
+    files = author.build(log=lines.append)
+    assert set(files) == {"guard.json", *(f"{n}.json" for n in NAMES)}
+    assert sum("RBF fit MSE" in line for line in lines) == 45  # 9 exemplars × 5, each fit error printed
+    for name, text in files.items():
+        new, old = json.loads(text), json.loads((PRIMS / name).read_text())
+        assert _close(new, old), f"{name} differs from what models/primitives/author.py generates"
+
+
+def _close(a, b, tol=1e-7) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(_close(x, y, tol) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(a - b) <= tol
+    return a == b
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_primitive_exemplars(name, primitives, guard, robot):
+    """9 exemplars on a 3×3 grid from the guard; ~12 DOF; 0.3–0.8 s; fit ≤ 1e-6 rad²; ends at the target."""
+    p = primitives[name]
+    assert len(p.exemplars) == 9 and p.rbf_count == 25 and 10 <= len(p.dofs) <= 14
+    pts = p.exemplar_adverbs
+    assert [len(set(np.round(pts[:, a], 6))) for a in range(3)] == [1, 3, 3]  # depth × lateral 3 × height 3
+    q_guard = guard.vector(ares.DOF_NAMES)
+    idx = robot.dof_indices(p.dofs)
+    for i, ex in enumerate(p.exemplars):
+        assert 0.3 <= ex.duration_s <= 0.8
+        start = p.exemplar_trajectory(i, np.array([0.0]))[0]
+        assert np.max(np.abs(start - q_guard[idx])) < 1e-5  # starts from the guard
+        q = q_guard.copy()
+        q[idx] = p.exemplar_trajectory(i, np.array([1.0]))[0]
+        assert np.linalg.norm(robot.site_position(p.effector, q) - np.array(ex.adverbs)) < 0.015
+        assert robot.within_limits(q, tol=1e-6).all()
+    # precondition = the guard posture file
+    assert p.precondition.posture == "guard"
+    assert all(abs(v - guard.joints[k]) < 1e-9 for k, v in p.precondition.joints.items())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_speed_is_bell_shaped(name, primitives, robot, guard):
+    """Effector speed ≈ 0 at both ends and peaks in the middle part of the movement."""
+    p = primitives[name]
+    t = np.linspace(0, 1, 101)
+    q = np.tile(guard.vector(ares.DOF_NAMES), (t.size, 1))
+    q[:, robot.dof_indices(p.dofs)] = p.trajectory(p.exemplar_adverbs[4], t)
+    pts = np.array([robot.site_position(p.effector, qi) for qi in q])
+    speed = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    peak = int(np.argmax(speed))
+    assert 15 <= peak <= 85
+    assert speed[0] < 0.05 * speed.max() and speed[-1] < 0.05 * speed.max()
+
+
+def test_technique_shapes(primitives, robot, guard):
+    q_guard = guard.vector(ares.DOF_NAMES)
+
+    def sites(name, adverbs, site, t):
+        p = primitives[name]
+        q = np.tile(q_guard, (len(t), 1))
+        q[:, robot.dof_indices(p.dofs)] = p.trajectory(adverbs, np.asarray(t))
+        return np.array([robot.site_position(site, qi) for qi in q])
+
+    t = np.linspace(0, 1, 21)
+    mid = primitives["uppercut"].exemplar_adverbs[4]
+    fist = sites("uppercut", mid, "r_fist", t)
+    assert fist[:, 2].min() < fist[0, 2] - 0.08  # drops low first, then rises to the target
+    hook = primitives["hook"].exemplar_adverbs[4]
+    elbow, fist = sites("hook", hook, "l_elbow", [1.0])[0], sites("hook", hook, "l_fist", [1.0])[0]
+    assert abs(elbow[2] - fist[2]) < 0.12  # elbow raised near fist height
+    path = sites("hook", hook, "l_fist", t)
+    assert path[:, 1].max() > path[0, 1] + 0.05  # swings out to the side: an arc, not a straight line
+    jab = primitives["jab"]
+    q = q_guard.copy()
+    q[robot.dof_indices(jab.dofs)] = jab.trajectory(jab.exemplar_adverbs[4], np.array([1.0]))[0]
+    assert abs(q[robot.dof_index("l_elbow_z")]) < 0.5  # nearly straight arm at the end
+
+
+# ----------------------------------------------------------------------------- small modules
+def test_min_jerk_profile():
+    s = np.linspace(0, 1, 11)
+    assert min_jerk(0.0) == 0.0 and min_jerk(1.0) == 1.0 and np.all(np.diff(min_jerk(s)) > 0)
+    assert min_jerk_rate(0.5) == pytest.approx(1.875)
+
+
+def test_ik_reaches_and_respects_limits(robot, guard):
+    q0 = guard.vector(ares.DOF_NAMES)
+    idx = robot.dof_indices([f"l_{j}_{a}" for j in ("shoulder", "elbow", "wrist") for a in "xyz"])
+    target = np.array([0.5, 0.15, 1.45])
+    res = solve_ik(robot, q0, idx, [Task("l_fist", target)], limits=robot.limits, regularization=1e-6, iterations=100)
+    assert res.error_m < 1e-3
+    assert robot.within_limits(res.q, tol=1e-9).all()
+    untouched = np.setdiff1d(np.arange(ares.DOF_COUNT), idx)
+    assert np.array_equal(res.q[untouched], q0[untouched])
+
+
+def test_arbitration_priority_per_dof():
+    motor = MotorController(5)
+    assert motor.resolve() == (None, {})
+    motor.offer("base", 0, np.zeros(5))
+    motor.offer("high", 10, np.array([7.0, 8.0]), index=np.array([1, 3]))
+    motor.offer("mid", 5, np.array([1.0, 2.0]), index=np.array([3, 4]))
+    q, won = motor.resolve()
+    assert q.tolist() == [0, 7, 0, 8, 2] and won == {"base": 2, "mid": 1, "high": 2}
+    motor.offer("high", 10, np.array([9.0]), index=np.array([0]))
+    assert motor.resolve()[0].tolist() == [9, 7, 0, 8, 2]  # others keep their last value
+    with pytest.raises(ValueError, match="non-finite"):
+        motor.offer("bad", 1, np.array([np.nan]), index=np.array([0]))
+
+
+def test_movement_runs_exactly_its_duration():
+    coeffs = rbf.fit_coefficients(np.linspace(0, 1, 50), np.linspace(0, 1, 50)[:, None] * np.array([1.0, -2.0]))
+    mv = Movement("m", "x", np.array([0, 1]), coeffs, duration_s=0.37, start_time=1.23)
+    stamps = 1.23 + 0.01 * np.arange(60)
+    end = next(t for t in stamps if mv.is_finished(t))
+    assert abs((end - 1.23) - 0.37) < 0.01 + 1e-9
+    assert np.allclose(mv.positions(1.23), [0, 0], atol=1e-5) and np.allclose(mv.positions(end), [1, -2], atol=1e-5)
+
+
+def test_defensive_posture_engage_and_achieve():
+    guard = np.array([1.0, -0.5, 0.0])
+    dp = DefensivePosture(guard, 0.05, np.array([True, True, False]), max_speed_rad_s=2.0, min_return_s=0.2)
+    duration = dp.engage(0.0, np.zeros(3))
+    assert duration == pytest.approx(max(0.2, 1.875 * 1.0 / 2.0))
+    assert np.allclose(dp.command(0.0), 0) and np.allclose(dp.command(duration), guard)
+    assert not dp.observe(duration / 2, dp.command(duration / 2))  # halfway: not achieved
+    assert dp.observe(duration, np.array([1.04, -0.46, 9.0]))  # within tolerance on listed DOFs
+    assert dp.achieved
+    assert dp.observe(duration + 0.1, np.array([1.2, -0.5, 0.0])) and not dp.achieved  # lost
+
+
+# ----------------------------------------------------------------------------- planning
+def test_target_plan_refines_to_within_2cm(robot, guard, primitives):
+    q_guard = guard.vector(ares.DOF_NAMES)
+    module = PrimitiveModule(primitives["jab"], q_guard, ares.DOF_NAMES, robot=robot)
+    rng = np.random.default_rng(7)
+    r = primitives["jab"].adverb_ranges
+    for _ in range(5):
+        target = r[:, 0] + rng.random(3) * (r[:, 1] - r[:, 0])
+        plan = module.plan(PerformRequest(primitive="jab", target=target.tolist()))
+        mv = module.activate(plan, 0.0, "x")
+        q = q_guard.copy()
+        q[module.index] = mv.positions(plan.duration_s)
+        assert np.linalg.norm(robot.site_position("l_fist", q) - target) < 0.02
+        assert plan.predicted_error_m < 0.02
+
+
+def _reply(ctl, **req):
+    return ctl.submit(json.dumps(req).encode()).reply
+
+
+def test_director_rejections(robot, guard, primitives):
+    ctl = make_controller(robot, guard, primitives, max_queue=2)
+    cases = [
+        (b"", "malformed", "empty"),
+        (b"{not json", "malformed", "invalid PerformRequest"),
+        (b'{"primitive": "jab", "target": [1, 2]}', "malformed", "target"),
+        (b'{"primitive": "jab", "params": [0.5, 0.1, 1.4], "target": [0.5, 0.1, 1.4]}', "malformed", "either"),
+        (b'{"primitive": "jab", "params": [0.5]}', "malformed", "3 params"),
+        (b'{"primitive": "kick"}', "unknown_primitive", "known: elbow, hook, jab, shield, uppercut"),
+        (b'{"primitive": "jab", "target": [0.56, 0.9, 1.45]}', "out_of_range", "target_y"),
+        (b'{"primitive": "jab", "duration_s": 0.0}', "bad_duration", "[0.1, 5] s"),
+        (b'{"primitive": "jab", "duration_s": 60}', "bad_duration", "outside"),
+    ]
+    for payload, code, text in cases:
+        out = ctl.submit(payload)
+        assert not out.reply.accepted and out.reply.code == code, (payload, out.reply)
+        assert text in out.reply.reason, (payload, out.reply.reason)
+        assert [e.kind for e in out.events] == ["rejected"] and out.events[0].code == code
+    # the range is in the reason
+    reason = ctl.submit(b'{"primitive": "jab", "target": [0.56, 0.9, 1.45]}').reply.reason
+    r = primitives["jab"].adverb_ranges
+    assert f"target_y in [{r[1, 0]:.3f}, {r[1, 1]:.3f}] m" in reason
+    # queue full (no joint states yet, so nothing starts)
+    assert _reply(ctl, primitive="jab").accepted and _reply(ctl, primitive="hook", id="h").accepted
+    full = _reply(ctl, primitive="jab")
+    assert full.code == "queue_full" and "max 2" in full.reason
+    dup = _reply(ctl, primitive="jab", id="h")
+    assert dup.code == "malformed" and "already" in dup.reason
+
+
+def run_sim(ctl: Controller, t_end: float, dt: float = 0.01, state=None, t0: float = 0.0, submit_at=None):
+    """Tick the controller with a first-order 'plant' that reaches each command in one tick."""
+    q = np.zeros(ares.DOF_COUNT) if state is None else state
+    events, submit_at = [], dict(submit_at or {})
+    t = t0
+    while t < t_end - 1e-12:
+        for when in [w for w in submit_at if w <= t + 1e-12]:
+            out = ctl.submit(encode_message(submit_at.pop(when)))
+            events += out.events
+        out = ctl.tick(round(t, 6), q)
+        events += out.events
+        if out.command is not None:
+            q = out.command.copy()
+        t += dt
+    return q, events
+
+
+def test_controller_sequence_on_sim_clock(robot, guard, primitives):
+    ctl = make_controller(robot, guard, primitives)
+    q, events = run_sim(ctl, 2.0)
+    assert [e.kind for e in events] == ["posture_achieved"]  # from the T-pose to the guard
+    assert ctl.defensive.error(q) < guard.tolerance_rad
+    reqs = {2.0: PerformRequest(primitive="jab", id="j1", target=[0.56, 0.1, 1.45], duration_s=0.4),
+            2.05: PerformRequest(primitive="hook", id="h1", duration_s=0.5)}
+    q, events = run_sim(ctl, 5.0, state=q, t0=2.0, submit_at=reqs)
+    kinds = [(e.kind, e.id) for e in events if e.kind != "posture_lost"]
+    assert kinds == [("accepted", "j1"), ("started", "j1"), ("accepted", "h1"), ("finished", "j1"),
+                     ("posture_achieved", ""), ("started", "h1"), ("finished", "h1"), ("posture_achieved", "")]
+    by = {(e.kind, e.id): e for e in events}
+    j_start, j_end = by[("started", "j1")], by[("finished", "j1")]
+    assert abs(j_end.sim_time - j_start.sim_time - 0.4) <= 0.01 + 1e-9
+    h_start = by[("started", "h1")]
+    regained = next(e for e in events if e.kind == "posture_achieved")
+    assert j_end.sim_time < regained.sim_time <= h_start.sim_time  # waited for the guard
+    assert abs(by[("finished", "h1")].sim_time - h_start.sim_time - 0.5) <= 0.01 + 1e-9
+
+
+def test_clock_reset_preempts(robot, guard, primitives):
+    ctl = make_controller(robot, guard, primitives)
+    q, _ = run_sim(ctl, 2.0)
+    out = ctl.submit(b'{"primitive": "shield", "id": "s"}')
+    assert [e.kind for e in out.events] == ["accepted", "started"] and out.command is not None
+    ctl.tick(2.01, q)
+    back = ctl.tick(0.0, q)
+    assert [(e.kind, e.id) for e in back.events] == [("preempted", "s")]
+    assert "went back" in back.events[0].detail and ctl.active is None
