@@ -15,6 +15,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("services.demo.main:main", "run the end-to-end demo"),
     "router": ("services.router.main:main", "run a Zenoh router on loopback (what the demo connects through)"),
     "bench": ("services.bench:main", "run the benchmarks and print their JSON figures"),
+    "controller": ("services.controller.main:main", "run the behavior-based controller (performs primitives on command)"),
+    "perform": ("services.perform.main:main", "ask the controller to perform a primitive; print the reply (and --wait for the end)"),
+    "sim": ("services.simulator.main:main", "run the Ares MuJoCo simulator (joint_commands in, joint_states out)"),
+    "record": ("services.recorder.main:main", "record the bus into MCAP and Rerun (.rrd / live viewer)"),
+    "recover": ("services.recover.main:main", "rewrite an unfinished MCAP file (writer killed) into a valid one"),
 }
 
 

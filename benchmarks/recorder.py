@@ -1,0 +1,178 @@
+"""Benchmark of ``ares record``: sustained messages/s into MCAP, losses, and Rerun logging rate.
+
+A real recorder process records a real Zenoh router (in this process) fed by real publishers:
+1. paced: 10,000 msg/s for a few seconds (half 132-DOF joint frames, half RecognitionResults);
+2. burst: joint frames as fast as the publisher can push them; the recorder's sustained rate is
+   messages / (time from the first publish until its stats say all were written).
+Then SIGTERM; the MCAP is read back and every (topic, seq) counted: ``lost`` = sent − recorded.
+``rrd_msgs_per_s`` logs the same kind of stream through the Rerun logger into an .rrd file.
+
+Run: ``.venv/bin/python benchmarks/recorder.py``  (last line: one JSON object)
+Targets: msgs_per_s ≥ 10,000 with lost = 0.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
+
+from mcap.reader import make_reader  # noqa: E402
+
+from shared import ares, keys  # noqa: E402
+from shared.bus import client_config, open_router, open_session  # noqa: E402
+from shared.codec import JointState, decode_message, encode_joint_state, encode_message  # noqa: E402
+from shared.messages import RecognitionResult, ServiceStats  # noqa: E402
+
+TARGET_MSGS_PER_S = 10_000
+PACED_RATE = 10_000
+PACED_SECONDS = 3.0
+BURST_MESSAGES = 40_000
+RNG = np.random.default_rng(8)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def joint_payload(i: int, pos: np.ndarray) -> bytes:
+    pos[:] = np.sin(0.01 * i + np.arange(132) * 0.1)  # smooth, joint-like values
+    return encode_joint_state(JointState(ares.DOF_NAMES, pos, stamp=i * 0.01, seq=i, stream=ares.ROBOT),
+                              names_inline=(i % 100 == 0))
+
+
+def recognition_payload(i: int) -> bytes:
+    p = float(RNG.uniform())
+    return encode_message(RecognitionResult(source="robot", stream="ares", primitive="jab", seq=i, stamp=i * 0.01,
+                                            probability=p, log_likelihood_ratio=float(np.log(p / (1 - p + 1e-12) + 1e-12)),
+                                            decision=p > 0.5, phase=0.5, n=2, frames=i))
+
+
+def wait_matching(pub: zenoh.Publisher, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = pub.matching_status
+        if bool(getattr(status, "matching", status)):
+            return
+        time.sleep(0.02)
+    raise RuntimeError("the recorder never subscribed")
+
+
+def main() -> int:
+    tmp = Path(tempfile.mkdtemp(prefix="ares-bench-recorder-"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    session = open_session(client_config(endpoint))
+    mcap_path = tmp / "bench.mcap"
+    written = {"n": 0}
+
+    def on_stats(sample: zenoh.Sample) -> None:
+        stats = decode_message(ServiceStats, sample.payload.to_bytes())
+        written["n"] = max(written["n"], stats.counters.get("written", 0))
+
+    stats_sub = session.declare_subscriber("service/recorder/*/stats", on_stats)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.recorder", "--connect", endpoint, "--mcap", str(mcap_path),
+         "--keys", "robot/**", "recognition/**", "--no-liveliness", "--stats-period-s", "0.05",
+         "--log-level", "WARNING"],
+        cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    block = zenoh.CongestionControl.BLOCK  # losses can then only be the recorder's
+    joints = session.declare_publisher(keys.joint_states(ares.ROBOT), congestion_control=block)
+    recog = session.declare_publisher(keys.recognition("robot", ares.ROBOT, "jab"), congestion_control=block)
+    wait_matching(joints)
+    wait_matching(recog)
+    time.sleep(0.3)
+
+    pos = np.zeros(132)
+    sent: Counter[str] = Counter()
+    # 1. paced at 10 kHz: a joint frame and a recognition result every 200 µs
+    n_paced = int(PACED_RATE * PACED_SECONDS)
+    t0 = time.perf_counter()
+    for i in range(n_paced // 2):
+        joints.put(joint_payload(i, pos))
+        recog.put(recognition_payload(i))
+        target = t0 + (2 * i + 2) / PACED_RATE
+        while time.perf_counter() < target:
+            pass
+    paced_elapsed = time.perf_counter() - t0
+    sent["paced"] = 2 * (n_paced // 2)
+    # let the recorder catch up so the burst is timed on its own
+    deadline = time.monotonic() + 30
+    while written["n"] < sent["paced"] and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+    # 2. burst of joint frames, as fast as the publisher goes
+    base = n_paced // 2
+    t_burst = time.perf_counter()
+    for i in range(base, base + BURST_MESSAGES):
+        joints.put(joint_payload(i, pos))
+    publish_s = time.perf_counter() - t_burst
+    goal = sent["paced"] + BURST_MESSAGES
+    deadline = time.monotonic() + 120
+    while written["n"] < goal and time.monotonic() < deadline:
+        time.sleep(0.005)
+    burst_s = time.perf_counter() - t_burst
+    sent["burst"] = BURST_MESSAGES
+
+    proc.terminate()
+    code = proc.wait(60)
+    stats_sub.undeclare()
+    session.close()
+    router.close()
+
+    seqs: dict[str, set[int]] = {}
+    with open(mcap_path, "rb") as fh:
+        for _schema, channel, message in make_reader(fh).iter_messages():
+            seqs.setdefault(channel.topic, set()).add(message.sequence)
+    got_joint = len(seqs.get(keys.joint_states(ares.ROBOT), set()))
+    got_recog = len(seqs.get(keys.recognition("robot", ares.ROBOT, "jab"), set()))
+    lost = (n_paced // 2 + BURST_MESSAGES - got_joint) + (n_paced // 2 - got_recog)
+    msgs_per_s = BURST_MESSAGES / burst_s
+
+    rrd = rerun_rate(tmp)
+    result = {
+        "msgs_per_s": round(msgs_per_s, 1),
+        "lost": int(lost),
+        "rrd_msgs_per_s": rrd.get("rrd_msgs_per_s"),
+        "paced_rate_msgs_per_s": round(sent["paced"] / paced_elapsed, 1),
+        "burst_publish_msgs_per_s": round(BURST_MESSAGES / publish_s, 1),
+        "burst_messages": BURST_MESSAGES,
+        "paced_messages": sent["paced"],
+        "dof": ares.DOF_COUNT,
+        "mcap_bytes": mcap_path.stat().st_size,
+        "recorder_exit_code": code,
+        **{k: v for k, v in rrd.items() if k != "rrd_msgs_per_s"},
+        "target_msgs_per_s": TARGET_MSGS_PER_S,
+        "target_lost": 0,
+        "met": bool(msgs_per_s >= TARGET_MSGS_PER_S and lost == 0 and code == 0),
+    }
+    print(json.dumps(result))
+    return 0
+
+
+def rerun_rate(tmp: Path) -> dict:
+    """Messages/s through the Rerun logger into an .rrd (no target; reported for information)."""
+    try:
+        from shared.recording.rerun_bench import rrd_throughput
+    except ImportError as exc:  # Rerun logging not built yet
+        return {"rrd_msgs_per_s": None, "rrd_error": str(exc)}
+    return rrd_throughput(tmp / "bench.rrd")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""``ares record``: everything on the bus into MCAP and Rerun (see docs/recorder.md)."""

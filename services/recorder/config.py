@@ -1,0 +1,67 @@
+"""Settings of ``ares record`` (flags, ``ARES_*`` env, ``--config FILE.toml``)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from shared import keys
+from shared.config import ConfigError, ServiceConfig
+from shared.recording.mcap_sink import COMPRESSION
+
+
+def _h(text: str, **extra) -> dict:
+    return {"help": text, **extra}
+
+
+@dataclass
+class RecorderConfig(ServiceConfig):
+    mcap: str = field(default="recordings/ares-{time}.mcap",
+                      metadata=_h("MCAP file to write ({time} = UTC start time; '' = no MCAP)"))
+    keys: list[str] = field(default_factory=lambda: list(keys.SYSTEM_KEYS),
+                            metadata=_h("key expressions to record", metavar="KEY"))
+    liveliness: bool = field(default=True, metadata=_h("also record liveliness tokens (service/**) appearing and leaving"))
+    chunk_bytes: int = field(default=1 << 20, metadata=_h("close an MCAP chunk at this many uncompressed bytes"))
+    chunk_seconds: float = field(default=1.0, metadata=_h("close an MCAP chunk after this many seconds (a crash loses at most one chunk)"))
+    rotate_bytes: int = field(default=0, metadata=_h("start a new MCAP file after this many bytes (0 = never)"))
+    rotate_seconds: float = field(default=0.0, metadata=_h("start a new MCAP file after this many seconds (0 = never)"))
+    compression: str = field(default="zstd", metadata=_h("MCAP chunk compression", choices=sorted(COMPRESSION)))
+    queue_capacity: int = field(default=200_000, metadata=_h("samples buffered per subscription before Zenoh back-pressures"))
+    rrd: str | None = field(default=None, metadata=_h("Rerun .rrd file to write ({time} = UTC start time)"))
+    rerun_connect: str | None = field(default=None, metadata=_h("stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy"))
+    rerun_serve: bool = field(default=False, metadata=_h("serve the Rerun stream over gRPC for viewers to connect"))
+    rerun_bind: str = field(default="127.0.0.1", metadata=_h("address --rerun-serve binds to (loopback by default)"))
+    rerun_port: int = field(default=9876, metadata=_h("port of --rerun-serve"))
+    rerun_robot_hz: float = field(default=30.0, metadata=_h("max rate of 3D robot poses per stream in Rerun (0 = every frame)"))
+    rerun_queue: int = field(default=20_000, metadata=_h("messages waiting for Rerun before newer ones are dropped (MCAP never drops)"))
+    robot_model: str = field(default="models/robots/ares.xml", metadata=_h("MuJoCo model posed from joint_states in Rerun"))
+    primitives: str = field(default="models/primitives", metadata=_h("primitive files whose joints get time-series plots"))
+    plot_dofs: list[str] = field(default_factory=list, metadata=_h("extra DOFs to plot (default: the primitives' DOFs)", metavar="DOF"))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.keys:
+            raise ConfigError("keys: give at least one key expression to record")
+        if self.chunk_bytes < 1024:
+            raise ConfigError("chunk_bytes must be ≥ 1024")
+        if self.chunk_seconds <= 0:
+            raise ConfigError("chunk_seconds must be > 0")
+        if self.rotate_bytes < 0 or self.rotate_seconds < 0:
+            raise ConfigError("rotate_bytes and rotate_seconds must be ≥ 0")
+        if self.queue_capacity < 1 or self.rerun_queue < 1:
+            raise ConfigError("queue_capacity and rerun_queue must be ≥ 1")
+        if not 0 < self.rerun_port < 65536:
+            raise ConfigError(f"rerun_port must be a TCP port, got {self.rerun_port}")
+        if self.rerun_robot_hz < 0:
+            raise ConfigError("rerun_robot_hz must be ≥ 0")
+        if not (self.mcap or self.rrd or self.rerun_connect or self.rerun_serve):
+            raise ConfigError("nothing to record into: give --mcap, --rrd, --rerun-connect or --rerun-serve")
+
+    @property
+    def rerun_enabled(self) -> bool:
+        return bool(self.rrd or self.rerun_connect or self.rerun_serve)
+
+
+def expand(path: str, started: float) -> str:
+    """Fill ``{time}`` with the UTC start time, e.g. ``20261214T190102Z``."""
+    return path.replace("{time}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(started)))

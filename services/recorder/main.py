@@ -1,0 +1,238 @@
+"""``ares record``: subscribe to the system's keys and write everything into MCAP (and Rerun).
+
+Pipeline: Zenoh FIFO subscriptions (no Python callbacks, so Zenoh's threads never wait for the
+GIL) -> main thread polls and decodes (:class:`~shared.recording.topics.Decoder`) -> a writer
+thread appends to :class:`~shared.recording.mcap_sink.McapSink` (zstd compression releases the
+GIL, so it overlaps decoding) and, optionally, a Rerun thread logs a bounded queue.
+
+Run: ``ares record --mcap run.mcap --rrd run.rrd``  ·  SIGTERM/Ctrl-C finishes the files.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import asdict
+from importlib.metadata import PackageNotFoundError, version
+
+import zenoh
+
+from services.recorder.config import RecorderConfig, expand
+from shared.config import load_config
+from shared.recording.mcap_sink import McapSink
+from shared.recording.topics import Decoded, Decoder
+from shared.service import Service
+
+POLL_BATCH = 4096
+IDLE_WAIT_S = 0.002
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in ("ares-primitives", "eclipse-zenoh", "mcap", "rerun-sdk", "mujoco", "numpy", "pydantic"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+class McapWriterThread(threading.Thread):
+    """Owns the McapSink: appends what the main thread decoded, closes chunks on time, finishes on stop."""
+
+    def __init__(self, sink: McapSink) -> None:
+        super().__init__(name="mcap-writer", daemon=True)
+        self.sink = sink
+        self.queue: deque[tuple[Decoded, int]] = deque()
+        self.wake = threading.Event()
+        self.stopping = threading.Event()
+        self.error: BaseException | None = None
+
+    def put(self, rec: Decoded, log_ns: int) -> None:
+        self.queue.append((rec, log_ns))
+
+    def run(self) -> None:
+        q, sink = self.queue, self.sink
+        try:
+            while True:
+                while q:
+                    rec, log_ns = q.popleft()
+                    sink.write(rec.topic, rec.schema, rec.data, log_ns=log_ns, publish_ns=rec.publish_ns,
+                               sequence=rec.sequence)
+                sink.tick()
+                if self.stopping.is_set() and not q:
+                    break
+                self.wake.wait(0.01)
+                self.wake.clear()
+        except BaseException as exc:  # disk full, permission lost: surfaced by the service
+            self.error = exc
+        finally:
+            try:
+                sink.close()
+            except BaseException as exc:
+                self.error = self.error or exc
+
+    def finish(self, timeout: float = 60.0) -> None:
+        self.stopping.set()
+        self.wake.set()
+        self.join(timeout)
+
+
+class Recorder(Service):
+    name = "recorder"
+
+    def __init__(self, config: RecorderConfig) -> None:
+        super().__init__(config)
+        self.config: RecorderConfig = config
+        self.decoder = Decoder()
+        self.subscribers: list[zenoh.Subscriber] = []
+        self.liveliness_sub: zenoh.Subscriber | None = None
+        # The handlers (FIFO channels) outlive their subscribers: shutdown drains them after undeclaring.
+        self.handlers: list = []
+        self.liveliness_handler = None
+        self.writer: McapWriterThread | None = None
+        self.rerun = None  # shared.recording.rerun_log.RerunThread when enabled
+        self.started_wall = time.time()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        cfg = self.config
+        meta = {"versions": json.dumps(versions()), "config": json.dumps(asdict(cfg)),
+                "host": socket.gethostname(), "instance": self.instance,
+                "started_wall_time": repr(self.started_wall), "keys": json.dumps(cfg.keys)}
+        if cfg.mcap:
+            sink = McapSink(expand(cfg.mcap, self.started_wall), chunk_bytes=cfg.chunk_bytes,
+                            chunk_seconds=cfg.chunk_seconds, rotate_bytes=cfg.rotate_bytes,
+                            rotate_seconds=cfg.rotate_seconds, compression=cfg.compression, metadata=meta)
+            self.writer = McapWriterThread(sink)
+            self.writer.start()
+        if cfg.rerun_enabled:
+            from shared.recording.rerun_log import RerunThread  # rerun loads only when asked for
+
+            self.rerun = RerunThread.from_config(cfg, self.started_wall, self.log)
+            self.rerun.start()
+        self._warn_overlaps(cfg.keys)
+        for key in cfg.keys:
+            sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(cfg.queue_capacity))
+            self.subscribers.append(sub)
+            self.handlers.append(sub.handler)
+        if cfg.liveliness:
+            self.liveliness_sub = self.session.liveliness().declare_subscriber(
+                "service/**", zenoh.handlers.FifoChannel(10_000), history=True)
+            self.liveliness_handler = self.liveliness_sub.handler
+        self.log.info("recording %s into %s", ", ".join(cfg.keys),
+                      ", ".join(str(x) for x in (self.writer.sink.path if self.writer else None,
+                                                 cfg.rrd, cfg.rerun_connect) if x) or "Rerun (serve)")
+
+    def _warn_overlaps(self, key_list: Sequence[str]) -> None:
+        exprs = [zenoh.KeyExpr(k) for k in key_list]
+        for i, a in enumerate(exprs):
+            for b in exprs[i + 1:]:
+                if a.intersects(b):
+                    self.log.warning("keys %s and %s overlap: samples on both are recorded twice", a, b)
+
+    def step(self) -> float:
+        got = self.poll()
+        if self.writer is not None:
+            if self.writer.error is not None:
+                self.log.error("MCAP writer failed: %s; stopping", self.writer.error)
+                self.stop()
+            self.gauges["mcap_queue"] = len(self.writer.queue)
+            self.gauges["mcap_bytes"] = float(self.writer.sink.bytes_written)
+            self.counters["written"] = self.writer.sink.stats.messages
+            self.counters["chunks"] = self.writer.sink.stats.chunks
+        if self.rerun is not None:
+            self.counters["rerun_logged"] = self.rerun.logged
+            self.counters["rerun_dropped"] = self.rerun.dropped
+        return 0.0 if got else IDLE_WAIT_S
+
+    def poll(self) -> int:
+        """Take what the subscriptions hold (up to a batch each), decode it and hand it on."""
+        got = 0
+        for handler in list(self.handlers):
+            for _ in range(POLL_BATCH):
+                try:
+                    sample = handler.try_recv()
+                except zenoh.ZError:  # closed (subscriber undeclared) and empty
+                    self.handlers.remove(handler)
+                    break
+                if sample is None:
+                    break
+                self.handle_sample(sample)
+                got += 1
+        while self.liveliness_handler is not None:
+            try:
+                sample = self.liveliness_handler.try_recv()
+            except zenoh.ZError:
+                self.liveliness_handler = None
+                break
+            if sample is None:
+                break
+            now = time.time_ns()
+            self.emit(self.decoder.liveliness(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, now), now)
+            got += 1
+        if got and self.writer is not None:
+            self.writer.wake.set()
+        return got
+
+    def handle_sample(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        key = str(sample.key_expr)
+        self.counters["received"] += 1
+        if sample.kind == zenoh.SampleKind.DELETE:
+            from shared.recording.topics import raw
+
+            rec = raw(key, b"", now, "delete", "a DELETE sample (no payload)")
+        else:
+            rec = self.decoder.decode(key, sample.payload.to_bytes(), now)
+        if rec.error is not None:
+            self.counters["raw"] += 1
+            self.report_error(rec.error, rec.detail, key)
+        self.emit(rec, now)
+
+    def emit(self, rec: Decoded, log_ns: int) -> None:
+        if self.writer is not None:
+            self.writer.put(rec, log_ns)
+        if self.rerun is not None:
+            self.rerun.put(rec, log_ns)
+
+    def shutdown(self) -> None:
+        # Stop new samples, take what Zenoh already delivered, then let the writers finish.
+        try:
+            for sub in self.subscribers:
+                sub.undeclare()
+            if self.liveliness_sub is not None:
+                self.liveliness_sub.undeclare()
+            drained = 0
+            while (n := self.poll()):
+                drained += n
+            if drained:
+                self.log.info("took %d samples still queued at shutdown", drained)
+        finally:
+            self._finish_outputs()
+
+    def _finish_outputs(self) -> None:
+        if self.writer is not None:
+            self.writer.finish()
+            self.counters["written"] = self.writer.sink.stats.messages
+            self.log.info("MCAP: %d messages in %d chunks, %s", self.writer.sink.stats.messages,
+                          self.writer.sink.stats.chunks, ", ".join(map(str, self.writer.sink.stats.files)))
+            if self.writer.error is not None:
+                self.log.error("MCAP writer error: %s", self.writer.error)
+        if self.rerun is not None:
+            self.rerun.finish()
+            self.log.info("Rerun: %d messages logged, %d dropped", self.rerun.logged, self.rerun.dropped)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = load_config(RecorderConfig, argv, prog="ares record")
+    rec = Recorder(cfg)
+    code = rec.run()
+    if rec.writer is not None and rec.writer.error is not None:
+        return 1
+    return code

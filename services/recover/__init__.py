@@ -1,0 +1,1 @@
+"""``ares recover``: rewrite an unfinished MCAP file into a valid one."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.recover.main import main
+
+sys.exit(main())

@@ -1,0 +1,198 @@
+"""Writing recorded messages into MCAP: one channel per topic, a JSON Schema per message type,
+zstd chunks bounded in size *and* time, optional rotation by size or duration, a metadata record.
+
+Crash safety: every finished chunk goes straight to the OS (no Python-side buffer), so a SIGKILL
+loses at most the chunk being filled (≤ ``chunk_bytes`` and ≤ ``chunk_seconds`` of data); the
+rest is readable after ``ares recover``. :meth:`McapSink.close` (SIGTERM path) writes everything.
+
+Usage::
+
+    sink = McapSink("run.mcap", metadata={"config": "..."})
+    sink.write("robot/ares/events", "ControllerEvent", data, log_ns=time.time_ns(), publish_ns=t_ns)
+    sink.tick()        # now and then: closes a chunk older than chunk_seconds, rotates files
+    sink.close()
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from shared.recording.records import schema_bytes
+
+log = logging.getLogger(__name__)
+
+COMPRESSION = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
+# Bytes a Message record adds to its payload (opcode, length, channel id, sequence, two times).
+_MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
+
+
+class _DirectFile:
+    """A write-only file without a userspace buffer: mcap's Writer writes each finished chunk
+    (plus its indexes) in one call, which lands in the OS page cache immediately and so survives
+    the process being killed. (A RawIOBase would be wrapped in a BufferedWriter by mcap.)"""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data: bytes | memoryview) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def fsync(self) -> None:
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+@dataclass
+class SinkStats:
+    messages: int = 0
+    chunks: int = 0
+    files: list[Path] = field(default_factory=list)
+    per_topic: dict[str, int] = field(default_factory=dict)
+
+
+class McapSink:
+    """An MCAP file (or a rotating series of them) that messages are appended to."""
+
+    def __init__(self, path: str | Path, *, chunk_bytes: int = 1 << 20, chunk_seconds: float = 1.0,
+                 rotate_bytes: int = 0, rotate_seconds: float = 0.0, compression: str = "zstd",
+                 metadata: dict[str, str] | None = None, profile: str = "",
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if chunk_bytes <= 0 or chunk_seconds <= 0:
+            raise ValueError("chunk_bytes and chunk_seconds must be > 0")
+        if compression not in COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(COMPRESSION)}, got {compression!r}")
+        self.base = Path(path)
+        self.chunk_bytes = chunk_bytes
+        self.chunk_seconds = chunk_seconds
+        self.rotate_bytes = rotate_bytes
+        self.rotate_seconds = rotate_seconds
+        self.compression = compression
+        self.metadata = dict(metadata or {})
+        self.profile = profile
+        self.stats = SinkStats()
+        self._clock = clock
+        self._part = -1
+        self._file: _DirectFile | None = None
+        self._writer: Writer | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._pending_bytes = 0
+        self._pending_since = 0.0
+        self._part_messages = 0
+        self._opened_at = 0.0
+        self._open_next()
+
+    # ------------------------------------------------------------------ files
+    def part_path(self, part: int) -> Path:
+        """``run.mcap``, then ``run-001.mcap``, ``run-002.mcap``, ... when rotating."""
+        if part == 0:
+            return self.base
+        return self.base.with_name(f"{self.base.stem}-{part:03d}{self.base.suffix or '.mcap'}")
+
+    @property
+    def path(self) -> Path:
+        return self.part_path(self._part)
+
+    def _open_next(self) -> None:
+        self._part += 1
+        path = self.path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = _DirectFile(path)
+        # Chunks are closed by this class (size and time bounds), so the writer's own size
+        # trigger is set out of the way.
+        self._writer = Writer(self._file, chunk_size=1 << 62, compression=COMPRESSION[self.compression])
+        self._writer.start(profile=self.profile, library="ares-recorder")
+        self._writer.add_metadata("ares.recorder", {**self.metadata, "part": str(self._part)})
+        self._schemas.clear()
+        self._channels.clear()
+        self._pending_bytes = 0
+        self._part_messages = 0
+        self._opened_at = self._clock()
+        self.stats.files.append(path)
+        log.info("recording into %s", path)
+
+    def _finish_file(self) -> None:
+        assert self._writer is not None and self._file is not None
+        self._end_chunk()
+        self._writer.finish()
+        self._file.fsync()
+        self._file.close()
+        self._writer = self._file = None
+
+    def rotate(self) -> None:
+        self._finish_file()
+        self._open_next()
+
+    # ------------------------------------------------------------------ writing
+    def _channel(self, topic: str, schema: str) -> int:
+        key = (topic, schema)
+        cid = self._channels.get(key)
+        if cid is None:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                sid = self._schemas[schema] = self._writer.register_schema(schema, "jsonschema", schema_bytes(schema))
+            cid = self._channels[key] = self._writer.register_channel(topic, "json", sid)
+        return cid
+
+    def write(self, topic: str, schema: str, data: bytes, *, log_ns: int, publish_ns: int, sequence: int = 0) -> None:
+        """Append one message (JSON ``data`` of record type ``schema``) to the current chunk."""
+        if self._writer is None:
+            raise RuntimeError("McapSink is closed")
+        cid = self._channel(topic, schema)
+        if self._pending_bytes == 0:
+            self._pending_since = self._clock()
+        self._writer.add_message(cid, log_time=log_ns, data=data, publish_time=publish_ns, sequence=sequence)
+        self._pending_bytes += len(data) + _MESSAGE_OVERHEAD
+        self.stats.messages += 1
+        self._part_messages += 1
+        self.stats.per_topic[topic] = self.stats.per_topic.get(topic, 0) + 1
+        if self._pending_bytes >= self.chunk_bytes:
+            self._end_chunk()
+            if self.rotate_bytes and self._file.tell() >= self.rotate_bytes:
+                self.rotate()
+
+    def _end_chunk(self) -> None:
+        if self._pending_bytes:
+            self._writer.flush()  # compresses the chunk and writes it with its message indexes
+            self._pending_bytes = 0
+            self.stats.chunks += 1
+
+    def tick(self) -> None:
+        """Close a chunk that has been open for ``chunk_seconds``; rotate on duration. Call often."""
+        if self._writer is None:
+            return
+        now = self._clock()
+        if self._pending_bytes and now - self._pending_since >= self.chunk_seconds:
+            self._end_chunk()
+        if self.rotate_seconds and self._part_messages and now - self._opened_at >= self.rotate_seconds:
+            self.rotate()
+
+    @property
+    def bytes_written(self) -> int:
+        return self._file.tell() if self._file else 0
+
+    def close(self) -> None:
+        """Write the last chunk and the summary; the file is complete and indexed."""
+        if self._writer is not None:
+            self._finish_file()

@@ -1,0 +1,167 @@
+"""What each bus key carries, and turning one received payload into one MCAP record.
+
+Keys map to types by pattern (first match wins; see shared/keys.py for the key table):
+binary joint frames become JSON :class:`~shared.messages.JointStateRecord`; JSON messages are
+validated against their pydantic model and re-encoded canonically; anything that does not decode
+(or arrives on a key no pattern claims) is kept as a :class:`~shared.recording.records.RawRecord`
+on the topic ``_raw/<key>`` with the reason, so the recorder never drops or crashes on input.
+
+Usage::
+
+    decoder = Decoder()
+    rec = decoder.decode("robot/ares/joint_states", payload, recv_ns=time.time_ns())
+    rec.topic, rec.schema, rec.data, rec.publish_ns, rec.error
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import dataclass
+
+import zenoh
+from pydantic_core import to_json
+
+from shared import keys
+from shared.codec import (
+    CodecError,
+    JointCommand,
+    JointState,
+    NonFiniteError,
+    UnknownLayoutError,
+    decode_joint_command,
+    decode_joint_state,
+    decode_message,
+    encode_message,
+)
+from shared.messages import MESSAGE_TYPES, Message
+from shared.recording.records import LivelinessRecord, RawRecord
+
+JOINT_STATE = "joint_state"
+JOINT_COMMAND = "joint_command"
+RAW_PREFIX = "_raw/"
+JOINT_SCHEMA = "JointStateRecord"
+
+#: (key pattern, kind) in match order; kind is JOINT_STATE, JOINT_COMMAND or a MESSAGE_TYPES name.
+PATTERNS: tuple[tuple[str, str], ...] = (
+    (keys.ALL_ERRORS, "ErrorReport"),
+    ("service/*/*/stats", "ServiceStats"),
+    (keys.ALL_JOINT_STATES, JOINT_STATE),
+    ("robot/*/joint_commands", JOINT_COMMAND),
+    ("robot/*/events", "ControllerEvent"),
+    ("recognition/*/*/*/events", "DecisionEvent"),
+    (keys.ALL_RECOGNITION.replace("**", "*/*/*"), "RecognitionResult"),
+    ("prediction/*/*/*", "Prediction"),
+)
+#: The field holding each JSON message's own time (seconds), used as the MCAP publish time.
+TIME_FIELD: dict[str, str] = {
+    "ControllerEvent": "sim_time", "RecognitionResult": "stamp", "DecisionEvent": "stamp",
+    "Prediction": "stamp", "ErrorReport": "wall_time", "ServiceStats": "wall_time", "PerformReply": "sim_time",
+}
+_COMPILED = tuple((zenoh.KeyExpr(p), kind) for p, kind in PATTERNS)
+_U64_MAX = 2**64 - 1
+
+
+def kind_of(key: str) -> str | None:
+    """The kind a key carries (JOINT_STATE, JOINT_COMMAND or a message type name), None if unknown."""
+    ke = zenoh.KeyExpr(key)
+    for pattern, kind in _COMPILED:
+        if pattern.includes(ke):
+            return kind
+    return None
+
+
+def seconds_to_ns(seconds: float, fallback: int) -> int:
+    """Seconds as integer ns for MCAP (uint64); ``fallback`` when negative, huge or not finite."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return fallback
+    ns = int(round(seconds * 1e9))
+    return ns if ns <= _U64_MAX else fallback
+
+
+@dataclass(slots=True)
+class Decoded:
+    """One MCAP-ready record. ``value`` is the decoded object (for Rerun), None for raw records."""
+
+    topic: str
+    schema: str
+    data: bytes
+    publish_ns: int
+    sequence: int
+    value: JointState | JointCommand | Message | None = None
+    error: str | None = None
+    detail: str = ""
+
+
+class Decoder:
+    """Turns (key, payload) into :class:`Decoded`; caches each key's kind and each layout's names JSON."""
+
+    def __init__(self) -> None:
+        self._kinds: dict[str, str | None] = {}
+        self._names_json: dict[tuple[str, ...], str] = {}
+        self._seq: dict[str, int] = {}
+
+    def kind(self, key: str) -> str | None:
+        try:
+            return self._kinds[key]
+        except KeyError:
+            kind = self._kinds[key] = kind_of(key)
+            return kind
+
+    def decode(self, key: str, payload: bytes, recv_ns: int) -> Decoded:
+        kind = self.kind(key)
+        if kind is None:
+            return raw(key, payload, recv_ns, "unknown_key", "no message type is known for this key")
+        try:
+            if kind == JOINT_STATE:
+                return self._joint(key, decode_joint_state(payload), "state", recv_ns)
+            if kind == JOINT_COMMAND:
+                return self._joint(key, decode_joint_command(payload), "command", recv_ns)
+            msg = decode_message(MESSAGE_TYPES[kind], payload)
+        except UnknownLayoutError as exc:
+            return raw(key, payload, recv_ns, "unknown_layout", str(exc))
+        except NonFiniteError as exc:
+            return raw(key, payload, recv_ns, "nonfinite", str(exc))
+        except CodecError as exc:
+            return raw(key, payload, recv_ns, "decode", str(exc))
+        field = TIME_FIELD.get(kind)
+        t = getattr(msg, field, None) if field else None
+        seq = getattr(msg, "seq", None)
+        return Decoded(key, kind, encode_message(msg), recv_ns if t is None else seconds_to_ns(t, recv_ns),
+                       self._next_seq(key) if seq is None else seq & 0xFFFFFFFF, msg)
+
+    def liveliness(self, key: str, alive: bool, recv_ns: int) -> Decoded:
+        rec = LivelinessRecord(key=key, alive=alive, wall_time=recv_ns / 1e9)
+        return Decoded(key, LivelinessRecord.__name__, encode_message(rec), recv_ns, self._next_seq(key), rec)
+
+    def _next_seq(self, key: str) -> int:
+        n = self._seq.get(key, 0)
+        self._seq[key] = n + 1
+        return n & 0xFFFFFFFF
+
+    def _joint(self, key: str, js: JointState | JointCommand, kind: str, recv_ns: int) -> Decoded:
+        if not math.isfinite(js.stamp):
+            return raw(key, b"", recv_ns, "nonfinite", f"joint frame stamp is {js.stamp}")
+        names = self._names_json.get(js.names)
+        if names is None:
+            names = self._names_json[js.names] = to_json(list(js.names)).decode()
+        extra = js.velocities if kind == "state" else js.kp
+        # Hand-assembled JSON of JointStateRecord in the model's field order, with pydantic-core's
+        # Rust float formatting (shortest round-trip, ~10x faster than Python's float repr); the
+        # names list is formatted once per layout. Tests check it equals model_dump_json().
+        extra_json = "null" if extra is None else to_json(extra.tolist()).decode()
+        text = (
+            f'{{"kind":"{kind}","stream":{to_json(js.stream).decode()},"seq":{int(js.seq)},"stamp":{to_json(float(js.stamp)).decode()},'
+            f'"names":{names},"positions":{to_json(js.positions.tolist()).decode()},'
+            f'"velocities":{extra_json if kind == "state" else "null"},'
+            f'"kp":{extra_json if kind == "command" else "null"},'
+            f'"source":{to_json(js.source).decode()},"frame":{int(js.frame)}}}'
+        )
+        return Decoded(key, JOINT_SCHEMA, text.encode(), seconds_to_ns(js.stamp, recv_ns), js.seq & 0xFFFFFFFF, js)
+
+
+def raw(key: str, payload: bytes, recv_ns: int, error: str, detail: str) -> Decoded:
+    """A payload kept verbatim on ``_raw/<key>`` with why it did not decode."""
+    rec = RawRecord(key=key, error=error, detail=detail[:500], size=len(payload),
+                    payload_base64=base64.b64encode(payload).decode())
+    return Decoded(RAW_PREFIX + key, RawRecord.__name__, encode_message(rec), recv_ns, 0, None, error, detail)

@@ -1,0 +1,182 @@
+"""``ares record`` as a real process on a real Zenoh router, fed by real publishers (multi-process).
+
+Checks: per-channel counts and decodable messages after SIGTERM (nothing lost), `rerun mcap check`
+on the file, bad payloads kept on raw channels while the recorder keeps running, and SIGKILL
+followed by ``ares recover`` losing at most one chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from shared import ares, keys
+from shared.bus import client_config, open_session
+from shared.codec import JointState, decode_message, encode_joint_state, encode_message
+from shared.messages import (
+    ControllerEvent,
+    DecisionEvent,
+    ErrorReport,
+    JointStateRecord,
+    Prediction,
+    RecognitionResult,
+    ServiceStats,
+)
+from shared.recording.records import RECORD_TYPES, schema_bytes
+from tests.conftest import wait_for
+
+pytestmark = pytest.mark.slow
+RERUN = Path(sys.executable).parent / "rerun"
+
+
+class StatsWatch:
+    """Follows the recorder's own ServiceStats (counters 'received', 'written')."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.counters: dict[str, int] = {}
+        self.sub = session.declare_subscriber("service/recorder/*/stats", self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        self.counters = decode_message(ServiceStats, sample.payload.to_bytes()).counters
+
+    def get(self, name: str) -> int:
+        return self.counters.get(name, 0)
+
+
+def wait_subscribed(pub: zenoh.Publisher, timeout: float = 20.0) -> bool:
+    def matching() -> bool:
+        status = pub.matching_status
+        return bool(getattr(status, "matching", status))
+    return wait_for(matching, timeout)
+
+
+def frame(i: int, inline: bool) -> bytes:
+    pos = np.sin(0.02 * i + np.arange(132) * 0.05)
+    return encode_joint_state(JointState(ares.DOF_NAMES, pos, stamp=0.01 * i, seq=i, stream="ares"), names_inline=inline)
+
+
+def read_mcap(path: Path):
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        return list(reader.iter_messages()), list(reader.iter_metadata())
+
+
+def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp_path):
+    out = tmp_path / "run.mcap"
+    stats = StatsWatch(bus)
+    rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--stats-period-s", "0.1",
+                "--chunk-seconds", "0.2", "--instance", "t1")
+    block = zenoh.CongestionControl.BLOCK
+    pubs = {k: bus.declare_publisher(k, congestion_control=block) for k in (
+        keys.joint_states("ares"), keys.mocap_joint_states("cmu_02_05"), keys.events("ares"),
+        keys.recognition("robot", "ares", "jab"), keys.recognition_events("robot", "ares", "jab"),
+        keys.prediction("robot", "ares", "jab"), "robot/ares/errors", "robot/ares/unheard_of")}
+    assert all(wait_subscribed(p) for p in pubs.values()), rec.output()
+    token = bus.liveliness().declare_token("service/fake/one")
+
+    n = 300
+    for i in range(n):
+        pubs[keys.joint_states("ares")].put(frame(i, inline=i == 0))
+        if i % 3 == 0:
+            pubs[keys.mocap_joint_states("cmu_02_05")].put(frame(i, inline=True))
+        if i % 10 == 0:
+            p = i / n
+            pubs[keys.recognition("robot", "ares", "jab")].put(encode_message(RecognitionResult(
+                source="robot", stream="ares", primitive="jab", seq=i, stamp=0.01 * i, probability=p,
+                log_likelihood_ratio=0.5, decision=p > 0.5, phase=p, n=2, frames=i)))
+    pubs[keys.events("ares")].put(encode_message(ControllerEvent(kind="started", id="j1", primitive="jab", sim_time=1.0)))
+    pubs[keys.events("ares")].put(encode_message(ControllerEvent(kind="finished", id="j1", primitive="jab", sim_time=1.8)))
+    pubs[keys.recognition_events("robot", "ares", "jab")].put(encode_message(DecisionEvent(
+        source="robot", stream="ares", primitive="jab", seq=170, stamp=1.7, decision=True, probability=0.9)))
+    pubs[keys.prediction("robot", "ares", "jab")].put(encode_message(Prediction(
+        source="robot", stream="ares", primitive="jab", seq=170, stamp=1.7, params=[0.4, 0.0, 1.4], phase=0.5,
+        residual_rad=0.01, dofs=["r_elbow_x"], times=[1.8, 1.9], positions=[[0.1], [0.2]])))
+    pubs["robot/ares/errors"].put(encode_message(ErrorReport(service="x", code="decode", detail="d", wall_time=time.time())))
+    # bad input: a garbled joint frame, invalid JSON, a key nobody defined
+    pubs[keys.joint_states("ares")].put(b"AJ\x01garbled")
+    pubs[keys.events("ares")].put(b'{"kind": "exploded"}')
+    pubs["robot/ares/unheard_of"].put(b"\x00\x01\x02")
+    sent_good = n + 100 + 30 + 2 + 1 + 1 + 1
+    assert wait_for(lambda: stats.get("received") >= sent_good + 3, 20), stats.counters
+    assert rec.alive()  # bad input did not stop it
+    token.undeclare()
+    time.sleep(0.3)
+    assert rec.terminate() == 0
+
+    messages, meta = read_mcap(out)
+    counts = Counter(ch.topic for _, ch, _ in messages)
+    for key, expected in [(keys.joint_states("ares"), n), (keys.mocap_joint_states("cmu_02_05"), 100),
+                          (keys.recognition("robot", "ares", "jab"), 30), (keys.events("ares"), 2),
+                          (keys.recognition_events("robot", "ares", "jab"), 1), (keys.prediction("robot", "ares", "jab"), 1),
+                          ("robot/ares/errors", 1), ("_raw/robot/ares/joint_states", 1), ("_raw/robot/ares/events", 1),
+                          ("_raw/robot/ares/unheard_of", 1)]:
+        assert counts[key] == expected, (key, counts)
+    schemas = {}
+    for schema, channel, message in messages:
+        assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+        model = RECORD_TYPES[schema.name]
+        decode_message(model, message.data)
+        schemas.setdefault(schema.name, json.loads(schema.data))
+        jsonschema.validate(json.loads(message.data), schemas[schema.name])
+    frames = [decode_message(JointStateRecord, m.data) for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    assert [f.seq for f in frames] == list(range(n))  # order kept, nothing lost
+    np.testing.assert_array_equal(frames[7].positions, np.sin(0.02 * 7 + np.arange(132) * 0.05))
+    stamps = [m.publish_time for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    assert stamps[10] == 100_000_000  # publish time = the frame's own (sim) time
+    assert all(m.log_time > 1.6e18 for _, _, m in messages)  # log time = wall-clock receive time
+    # liveliness of our token (and the recorder's own) and the recorder's own stats were recorded
+    live = [json.loads(m.data) for _, ch, m in messages if ch.topic == "service/fake/one"]
+    assert [x["alive"] for x in live] == [True, False]
+    assert counts["service/recorder/t1/stats"] >= 1
+    assert schemas["JointStateRecord"] == json.loads(schema_bytes("JointStateRecord"))
+    md = meta[0].metadata
+    assert meta[0].name == "ares.recorder" and json.loads(md["config"])["chunk_seconds"] == 0.2
+    assert "mcap" in json.loads(md["versions"])
+    proc = subprocess.run([str(RERUN), "mcap", "check", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_sigkill_then_recover_loses_at_most_one_chunk(router, bus, spawn, tmp_path):
+    out = tmp_path / "killed.mcap"
+    chunk_bytes = 64 * 1024
+    stats = StatsWatch(bus)
+    rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--keys", "robot/**",
+                "--no-liveliness", "--chunk-bytes", str(chunk_bytes), "--chunk-seconds", "30", "--stats-period-s", "0.05")
+    pub = bus.declare_publisher(keys.joint_states("ares"), congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_subscribed(pub), rec.output()
+    n = 1000
+    for i in range(n):
+        pub.put(frame(i, inline=i == 0))
+        time.sleep(0.0005)
+    assert wait_for(lambda: stats.get("received") >= n, 20), stats.counters
+    time.sleep(0.2)  # let the writer thread append what it was handed
+    os.kill(rec.proc.pid, signal.SIGKILL)
+    rec.proc.wait(10)
+
+    proc = subprocess.run([sys.executable, "-m", "services.recover", str(out)], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[2])
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert not report["complete"]
+    fixed = out.with_name("killed.recovered.mcap")
+    messages, meta = read_mcap(fixed)
+    seqs = [decode_message(JointStateRecord, m.data).seq for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    assert report["messages"] == len(messages) and meta[0].name == "ares.recorder"
+    assert seqs == list(range(len(seqs)))  # a gap-free prefix
+    frame_record = len(messages[0][2].data) + 31
+    per_chunk = chunk_bytes // frame_record + 1
+    assert n - per_chunk <= len(seqs) <= n, (len(seqs), per_chunk)  # at most the open chunk is lost
+    check = subprocess.run([str(RERUN), "mcap", "check", str(fixed)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr

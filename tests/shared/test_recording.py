@@ -1,0 +1,241 @@
+"""MCAP side of the recorder: key -> type mapping, decoding, chunked/rotating writing, recovery."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from shared import ares
+from shared.codec import JointCommand, JointState, decode_message, encode_joint_command, encode_joint_state, encode_message
+from shared.messages import (
+    MESSAGE_TYPES,
+    ControllerEvent,
+    ErrorReport,
+    JointStateRecord,
+    RecognitionResult,
+)
+from shared.recording.mcap_sink import McapSink
+from shared.recording.records import RECORD_TYPES, RawRecord, schema_bytes
+from shared.recording.recover import RecoverError, recover
+from shared.recording.topics import JOINT_COMMAND, JOINT_STATE, Decoder, kind_of
+
+RERUN = Path(sys.executable).parent / "rerun"
+RNG = np.random.default_rng(81)
+
+
+def joint_frame(i: int, inline: bool = False, names=ares.DOF_NAMES) -> bytes:
+    pos = RNG.uniform(-2, 2, len(names))
+    return encode_joint_state(JointState(tuple(names), pos, stamp=0.01 * i, seq=i, stream="ares"), names_inline=inline)
+
+
+def read_all(path: Path):
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        out = [(s, c, m) for s, c, m in reader.iter_messages()]
+        meta = list(reader.iter_metadata())
+        summary = reader.get_summary()
+    return out, meta, summary
+
+
+@pytest.mark.parametrize("key, kind", [
+    ("robot/ares/joint_states", JOINT_STATE),
+    ("mocap/cmu_02_05/joint_states", JOINT_STATE),
+    ("robot/ares/joint_commands", JOINT_COMMAND),
+    ("robot/ares/events", "ControllerEvent"),
+    ("recognition/robot/ares/jab", "RecognitionResult"),
+    ("recognition/mocap/x/hook/events", "DecisionEvent"),
+    ("prediction/robot/ares/jab", "Prediction"),
+    ("service/simulator/h-1/stats", "ServiceStats"),
+    ("service/simulator/h-1/errors", "ErrorReport"),
+    ("robot/ares/errors", "ErrorReport"),
+    ("something/else", None),
+    ("robot/ares/perform", None),
+])
+def test_kind_of_key(key, kind):
+    assert kind_of(key) == kind
+
+
+def test_joint_record_is_the_models_json_and_matches_its_schema():
+    dec = Decoder()
+    vel = RNG.normal(size=132)
+    js = JointState(ares.DOF_NAMES, RNG.uniform(-3, 3, 132), velocities=vel, stamp=12.5, seq=41,
+                    stream="ares", source="cmu/02_05.amc", frame=7)
+    rec = dec.decode("robot/ares/joint_states", encode_joint_state(js, names_inline=False), recv_ns=5)
+    assert rec.error is None and rec.schema == "JointStateRecord" and rec.topic == "robot/ares/joint_states"
+    model = JointStateRecord(kind="state", stream="ares", seq=41, stamp=12.5, names=list(ares.DOF_NAMES),
+                             positions=js.positions.tolist(), velocities=vel.tolist(), source="cmu/02_05.amc", frame=7)
+    assert rec.data == model.model_dump_json().encode()
+    jsonschema.validate(json.loads(rec.data), json.loads(schema_bytes("JointStateRecord")))
+    back = decode_message(JointStateRecord, rec.data)
+    assert back.positions == js.positions.tolist()  # exact round trip of every float
+    assert rec.publish_ns == 12_500_000_000 and rec.sequence == 41
+
+    cmd = JointCommand(("r_elbow_x", "r_elbow_y"), np.array([0.1, -0.2]), kp=np.array([50.0, 60.0]), stamp=1.0, seq=3)
+    rec = dec.decode("robot/ares/joint_commands", encode_joint_command(cmd), recv_ns=5)
+    back = decode_message(JointStateRecord, rec.data)
+    assert back.kind == "command" and back.kp == [50.0, 60.0] and back.velocities is None
+
+
+def test_json_messages_are_validated_and_timed_by_their_own_clock():
+    dec = Decoder()
+    ev = ControllerEvent(kind="started", id="j1", primitive="jab", sim_time=3.25, duration_s=0.8)
+    rec = dec.decode("robot/ares/events", encode_message(ev), recv_ns=99)
+    assert rec.schema == "ControllerEvent" and rec.publish_ns == 3_250_000_000 and rec.value == ev
+    err = ErrorReport(service="sim", code="decode", detail="x", wall_time=1.7e9)
+    rec = dec.decode("service/sim/a/errors", encode_message(err), recv_ns=99)
+    assert rec.schema == "ErrorReport" and rec.publish_ns == 1_700_000_000_000_000_000
+    # messages without a seq field get a per-key counter
+    assert [dec.decode("robot/ares/events", encode_message(ev), 1).sequence for _ in range(2)] == [1, 2]
+
+
+@pytest.mark.parametrize("key, payload, error", [
+    ("robot/ares/joint_states", b"\x00\x01garbage", "decode"),
+    ("robot/ares/joint_states", joint_frame(0, names=("a_x", "b_x")), "unknown_layout"),
+    ("robot/ares/events", b"{not json", "decode"),
+    ("robot/ares/events", json.dumps({"kind": "exploded", "sim_time": 1.0}).encode(), "decode"),
+    ("recognition/robot/ares/jab", json.dumps({"probability": 2.0}).encode(), "decode"),
+    ("no/such/key", b"hello", "unknown_key"),
+])
+def test_undecodable_payloads_become_raw_records(key, payload, error):
+    rec = Decoder().decode(key, payload, recv_ns=123)
+    assert rec.error == error and rec.topic == "_raw/" + key and rec.schema == "RawRecord"
+    raw = decode_message(RawRecord, rec.data)
+    assert base64.b64decode(raw.payload_base64) == payload and raw.size == len(payload) and raw.key == key
+    assert rec.publish_ns == 123
+
+
+def test_nonfinite_joint_frame_is_raw():
+    pos = np.zeros(132)
+    pos[5] = math.nan
+    payload = encode_joint_state(JointState(ares.DOF_NAMES, pos, stamp=1.0), names_inline=False)
+    rec = Decoder().decode("robot/ares/joint_states", payload, 1)
+    assert rec.error == "nonfinite" and "spine_02_z" in rec.detail
+
+
+def test_every_record_type_has_a_valid_json_schema():
+    for name in RECORD_TYPES:
+        jsonschema.Draft202012Validator.check_schema(json.loads(schema_bytes(name)))
+    assert set(MESSAGE_TYPES) <= set(RECORD_TYPES)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def write_mixed(sink: McapSink, n: int, dec: Decoder | None = None) -> dict[str, int]:
+    dec = dec or Decoder()
+    counts: dict[str, int] = {}
+    for i in range(n):
+        payloads = [("robot/ares/joint_states", joint_frame(i))]
+        if i % 4 == 0:
+            res = RecognitionResult(source="robot", stream="ares", primitive="jab", seq=i, stamp=0.01 * i,
+                                    probability=0.25, log_likelihood_ratio=-1.1, decision=False, phase=0.1, n=2, frames=i)
+            payloads.append(("recognition/robot/ares/jab", encode_message(res)))
+        if i % 10 == 0:
+            payloads.append(("robot/ares/events", b"oops"))
+        for key, payload in payloads:
+            rec = dec.decode(key, payload, recv_ns=1_000 + i)
+            sink.write(rec.topic, rec.schema, rec.data, log_ns=1_000 + i, publish_ns=rec.publish_ns, sequence=rec.sequence)
+            counts[rec.topic] = counts.get(rec.topic, 0) + 1
+    return counts
+
+
+def test_mcap_reads_back_with_counts_schemas_and_metadata(tmp_path):
+    sink = McapSink(tmp_path / "a.mcap", chunk_bytes=64 * 1024, metadata={"config": "{}", "versions": "{}"})
+    counts = write_mixed(sink, 200)
+    sink.close()
+    messages, meta, summary = read_all(tmp_path / "a.mcap")
+    got: dict[str, int] = {}
+    for schema, channel, message in messages:
+        got[channel.topic] = got.get(channel.topic, 0) + 1
+        assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+        decode_message(RECORD_TYPES[schema.name], message.data)
+    assert got == counts == {"robot/ares/joint_states": 200, "recognition/robot/ares/jab": 50, "_raw/robot/ares/events": 20}
+    assert summary.statistics.message_count == 270
+    assert len(summary.chunk_indexes) > 5  # bounded in size: ~4.3 kB frames, 64 kB chunks
+    assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+    assert all(ci.uncompressed_size < 64 * 1024 + 8 * 1024 for ci in summary.chunk_indexes)
+    assert meta[0].name == "ares.recorder" and meta[0].metadata["part"] == "0" and "config" in meta[0].metadata
+    proc = subprocess.run([str(RERUN), "mcap", "check", str(tmp_path / "a.mcap")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_chunks_are_closed_on_time(tmp_path):
+    clock = FakeClock()
+    sink = McapSink(tmp_path / "t.mcap", chunk_bytes=1 << 30, chunk_seconds=0.5, clock=clock)
+    write_mixed(sink, 3)
+    before = sink.bytes_written
+    clock.t = 0.4
+    sink.tick()
+    assert sink.bytes_written == before  # still in the open chunk
+    clock.t = 0.6
+    sink.tick()
+    assert sink.bytes_written > before and sink.stats.chunks == 1  # on disk without any new message
+    sink.close()
+
+
+def test_rotation_by_size_and_by_duration(tmp_path):
+    sink = McapSink(tmp_path / "r.mcap", chunk_bytes=16 * 1024, rotate_bytes=40 * 1024)
+    counts = write_mixed(sink, 120)
+    sink.close()
+    assert len(sink.stats.files) >= 3
+    assert sink.stats.files[1] == tmp_path / "r-001.mcap"
+    total = sum(len(read_all(p)[0]) for p in sink.stats.files)
+    assert total == sum(counts.values())
+    assert [read_all(p)[1][0].metadata["part"] for p in sink.stats.files] == [str(i) for i in range(len(sink.stats.files))]
+
+    clock = FakeClock()
+    sink = McapSink(tmp_path / "d.mcap", rotate_seconds=10.0, clock=clock)
+    write_mixed(sink, 5)
+    clock.t = 10.5
+    sink.tick()
+    write_mixed(sink, 5)
+    clock.t = 30.0
+    sink.tick()  # rotates once more; the new, empty part stays a valid file
+    sink.close()
+    assert [len(read_all(p)[0]) for p in sink.stats.files] == [8, 8, 0]  # 5 frames, 2 results, 1 raw each
+
+
+def test_recover_truncated_file_keeps_every_complete_chunk(tmp_path):
+    sink = McapSink(tmp_path / "full.mcap", chunk_bytes=32 * 1024)
+    write_mixed(sink, 300)
+    sink.close()
+    full, _, summary = read_all(tmp_path / "full.mcap")
+    data = (tmp_path / "full.mcap").read_bytes()
+    per_chunk = max(ci.message_end_time - ci.message_start_time + 1 for ci in summary.chunk_indexes)
+    for cut in (0.3, 0.61, 0.9, 0.999):
+        broken = tmp_path / f"cut{cut}.mcap"
+        broken.write_bytes(data[: int(len(data) * cut)])
+        out = tmp_path / f"cut{cut}.recovered.mcap"
+        report = recover(broken, out)
+        assert report.truncated and not report.complete
+        got, meta, _ = read_all(out)
+        # a prefix of the original, in order, losing at most the chunk that was cut
+        assert [m.data for _, _, m in got] == [m.data for _, _, m in full[: len(got)]]
+        expected_min = sum(1 for _, _, m in full if m.log_time < 1_000 + int(300 * cut) - per_chunk * 2)
+        assert report.messages == len(got) >= expected_min
+        assert meta and meta[0].name == "ares.recorder"
+        proc = subprocess.run([str(RERUN), "mcap", "check", str(out)], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = recover(tmp_path / "full.mcap", tmp_path / "again.mcap")
+    assert report.complete and not report.truncated and report.messages == len(full)
+
+
+def test_recover_rejects_non_mcap(tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"hello world")
+    with pytest.raises(RecoverError, match="not an MCAP file"):
+        recover(bad, tmp_path / "y.mcap")
