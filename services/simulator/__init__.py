@@ -1,0 +1,1 @@
+"""The Ares MuJoCo simulator service (``ares sim``)."""

@@ -1,0 +1,153 @@
+"""``ares sim``: Ares in MuJoCo on the bus. Subscribes ``robot/{robot}/joint_commands`` (targets
+for any subset of DOFs, by name), steps physics at the model timestep, and publishes
+``robot/{robot}/joint_states`` (all 132 positions and velocities, stamp = sim time) at
+``--rate-hz``. Bad commands are reported on ``robot/{robot}/errors`` and ignored.
+
+Sim time drives everything: in ``--pace realtime`` each frame's sim time is due at a wall time
+computed from one absolute start (no drift accumulation); ``--pace fast`` steps as fast as it can.
+
+Run: ``ares sim --connect tcp/127.0.0.1:7447 [--pace fast] [--free-floating] [--rate-hz 100]``
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from shared import ares, keys
+from shared.codec import (CodecError, JointState, LayoutAnnouncer, NonFiniteError, UnknownLayoutError,
+                          decode_joint_command, encode_joint_state)
+from shared.config import ConfigError, ServiceConfig, load_config
+from shared.service import Service
+
+from services.simulator.pacing import Pacer
+from services.simulator.physics import CommandError, Physics
+
+
+@dataclass
+class SimConfig(ServiceConfig):
+    """Ares MuJoCo simulator service."""
+
+    rate_hz: float = field(default=100.0, metadata={"help": "joint_states publish rate in sim time, Hz"})
+    pace: str = field(default="realtime", metadata={"help": "realtime (paced to the wall clock) or fast (as fast as possible)",
+                                                     "choices": ["realtime", "fast"]})
+    free_floating: bool = field(default=False, metadata={"help": "free joint on the pelvis instead of fixing it to the world"})
+    model: str | None = field(default=None, metadata={"help": "MJCF path (default models/robots/ares.xml)"})
+    velocities: bool = field(default=True, metadata={"help": "include joint velocities in joint_states"})
+    names_every_s: float = field(default=1.0, metadata={"help": "send joint names inline this often (s of sim time)"})
+    duration_s: float = field(default=0.0, metadata={"help": "stop after this much sim time (0 = run until SIGTERM)"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.pace not in ("realtime", "fast"):
+            raise ConfigError(f"pace must be realtime or fast, got {self.pace!r}")
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ConfigError(f"rate_hz must be > 0, got {self.rate_hz}")
+        if not (self.names_every_s > 0):
+            raise ConfigError("names_every_s must be > 0")
+        if not (self.duration_s >= 0):
+            raise ConfigError("duration_s must be ≥ 0")
+
+
+class Simulator(Service):
+    name = "simulator"
+
+    def __init__(self, config: SimConfig) -> None:
+        super().__init__(config)
+        self.cfg = config
+        self.physics = Physics.load(config.model, config.free_floating)
+        self.period = 1.0 / config.rate_hz
+        if self.period < self.physics.timestep * (1 - 1e-9):
+            raise ConfigError(f"rate_hz {config.rate_hz} is above the physics rate {1 / self.physics.timestep:g} Hz "
+                              f"(model timestep {self.physics.timestep:g} s)")
+        self.state_key = keys.joint_states(config.robot)
+        self.command_key = keys.joint_commands(config.robot)
+        self.announce = LayoutAnnouncer(every=max(1, round(config.names_every_s * config.rate_hz)))
+        self.frame = 0
+        self.pacer: Pacer | None = None
+        self._pub = None
+        self._sub = None
+        self._count_lock = threading.Lock()
+
+    @property
+    def errors_key(self) -> str:
+        return keys.errors(f"robot/{self.cfg.robot}")
+
+    def start(self) -> None:
+        self._pub = self.session.declare_publisher(self.state_key)
+        self._sub = self.session.declare_subscriber(self.command_key, self._on_command)
+        self.log.info("simulating %s: %d DOF, timestep %g s, publishing %s at %g Hz, pace %s%s",
+                      self.cfg.robot, len(self.physics.dof_names), self.physics.timestep, self.state_key,
+                      self.cfg.rate_hz, self.cfg.pace, ", free-floating" if self.cfg.free_floating else "")
+        self.pacer = Pacer()
+
+    # --------------------------------------------------------------- subscriber thread
+    def _on_command(self, sample) -> None:
+        """Decode and validate only; the physics thread applies the targets at its next step."""
+        try:
+            cmd = decode_joint_command(sample.payload.to_bytes())
+            update = self.physics.validate(cmd)
+        except NonFiniteError as exc:
+            self.report_error("nan", str(exc), self.command_key)
+            return
+        except UnknownLayoutError as exc:
+            self.report_error("unknown_layout", str(exc), self.command_key)
+            return
+        except CodecError as exc:
+            # the codec checks the byte size against the joint count: that is a length error
+            code = "wrong_length" if "should be" in str(exc) else "decode"
+            self.report_error(code, str(exc), self.command_key)
+            return
+        except CommandError as exc:
+            self.report_error(exc.code, exc.detail, self.command_key)
+            return
+        self.physics.set_targets(update)
+        with self._count_lock:
+            self.counters["commands"] += 1
+
+    # --------------------------------------------------------------- main thread
+    def step(self) -> float:
+        t = self.frame * self.period
+        if self.cfg.duration_s and t > self.cfg.duration_s + 1e-9:
+            self.stop()
+            return 0.0
+        if self.cfg.pace == "realtime":
+            wait = self.pacer.wait_s(t)
+            if wait > 0:
+                return wait
+        self.physics.step_until(t)
+        if not self.physics.is_finite():  # never publish garbage; this would be a model bug
+            self.report_error("unstable", f"physics diverged at sim time {self.physics.time:.3f} s", self.state_key)
+            self.stop()
+            return 0.0
+        self._publish()
+        self.frame += 1
+        self.gauges.update(sim_time=self.physics.time, lag_s=self.pacer.lag_s,
+                           drift_s=self.pacer.drift_s(self.physics.time))
+        self.counters["rebases"] = self.pacer.rebases
+        return 0.0
+
+    def _publish(self) -> None:
+        positions, velocities = self.physics.state()
+        state = JointState(self.physics.dof_names, positions, velocities if self.cfg.velocities else None,
+                           stamp=self.physics.time, seq=self.frame, stream=self.cfg.robot)
+        self._pub.put(encode_joint_state(state, names_inline=self.announce(ares.LAYOUT_ID)))
+        self.counters["published"] += 1
+
+    def shutdown(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+        if self._pub is not None:
+            self._pub.undeclare()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = load_config(SimConfig, argv, prog="ares sim")
+    try:
+        sim = Simulator(cfg)
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"ares sim: error: {exc}")
+        return 2
+    return sim.run()

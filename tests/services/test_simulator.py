@@ -1,0 +1,215 @@
+"""The simulator: physics and command checks in-process, then the real service over real Zenoh.
+
+The test marked ``slow`` starts a real ``python -m services.simulator`` process against a Zenoh
+router in this process and talks to it with a real peer session.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from services.simulator.main import SimConfig, Simulator
+from services.simulator.pacing import Pacer
+from services.simulator.physics import CommandError, Physics
+from shared import ares, keys
+from shared.codec import (FLAG_NAMES, JointCommand, LayoutRegistry, decode_joint_state, decode_message,
+                          encode_joint_command)
+from shared.config import ConfigError
+from shared.messages import ErrorReport
+from tests.conftest import wait_for
+
+
+def command(**targets: float) -> JointCommand:
+    return JointCommand(tuple(targets), np.array(list(targets.values()), dtype=float))
+
+
+# ------------------------------------------------------------------------------ in-process
+@pytest.fixture(scope="module")
+def physics() -> Physics:
+    return Physics.load()
+
+
+@pytest.mark.parametrize("cmd, code", [
+    (JointCommand(("r_elbow_z", "nose_x"), np.array([0.1, 0.2])), "unknown_joint"),
+    (JointCommand(("r_elbow_z", "r_elbow_z"), np.array([0.1, 0.2])), "duplicate_joint"),
+    (JointCommand(("r_elbow_z",), np.array([0.1, 0.2])), "wrong_length"),
+    (JointCommand(("r_elbow_z",), np.array([np.nan])), "nan"),
+    (JointCommand(("r_elbow_z",), np.array([-1.0])), "out_of_limits"),  # right elbow flexes positive
+    (JointCommand(("l_knee_y",), np.array([3.0])), "out_of_limits"),
+    (JointCommand(("r_elbow_z",), np.array([0.5]), kp=np.array([-5.0])), "bad_gain"),
+    (JointCommand((), np.array([])), "empty"),
+])
+def test_bad_commands_are_rejected_with_a_code(physics: Physics, cmd: JointCommand, code: str):
+    with pytest.raises(CommandError) as info:
+        physics.validate(cmd)
+    assert info.value.code == code and info.value.detail
+
+
+def test_targets_move_the_joints_and_a_rejected_command_changes_nothing():
+    physics = Physics.load()
+    physics.set_targets(physics.validate(command(r_elbow_z=1.2, l_shoulder_x=-0.6, neck_z=0.3)))
+    before = physics.targets()
+    with pytest.raises(CommandError):
+        physics.validate(command(r_elbow_z=0.3, l_knee_y=9.0))  # one bad target rejects the lot
+    assert np.array_equal(physics.targets(), before)
+    assert physics.step_until(1.0) == round(1.0 / physics.timestep)
+    assert np.isclose(physics.time, 1.0)
+    q, qd = physics.state()
+    idx = [ares.DOF_NAMES.index(n) for n in ("r_elbow_z", "l_shoulder_x", "neck_z")]
+    assert np.allclose(q[idx], [1.2, -0.6, 0.3], atol=0.01)
+    assert np.abs(np.delete(q, idx)).max() < 0.02 and np.abs(qd).max() < 0.2
+
+
+def test_gain_override_changes_the_servo():
+    soft, stiff = Physics.load(), Physics.load()
+    i = ares.DOF_NAMES.index("r_shoulder_x")
+    soft.set_targets(soft.validate(JointCommand(("r_shoulder_x",), np.array([0.8]), kp=np.array([soft.default_kp[i] * 0.05]))))
+    stiff.set_targets(stiff.validate(command(r_shoulder_x=0.8)))
+    soft.step_until(0.15)
+    stiff.step_until(0.15)
+    assert soft.state()[0][i] < 0.5 * stiff.state()[0][i]
+
+
+def test_free_floating_base_reacts_to_the_arms():
+    physics = Physics.load(free_floating=True)
+    assert physics.model.nq == 139
+    physics.set_targets(physics.validate(command(r_shoulder_z=1.2, r_elbow_z=1.5)))
+    physics.step_until(0.5)
+    assert physics.is_finite()
+    base_quat = physics.data.qpos[3:7]
+    assert not np.allclose(base_quat, [1, 0, 0, 0], atol=1e-4)  # the torso twists back: momentum conserved
+    assert abs(physics.data.qpos[2] - 1.0) < 0.05  # gravity-compensated: it floats in place
+
+
+def test_pacer_schedules_against_an_absolute_start():
+    now = [100.0]
+    pacer = Pacer(max_lag_s=0.5, clock=lambda: now[0])
+    for k in range(1, 1001):  # each frame's work overshoots its deadline by 3 ms
+        wait = pacer.wait_s(k * 0.01)
+        now[0] += max(wait, 0.0) + 0.003
+    assert abs(pacer.drift_s(10.0) + 0.003) < 1e-9  # error stays one overshoot, not 1000 of them
+    now[0] += 2.0  # suspended: rebase instead of bursting to catch up
+    assert pacer.wait_s(10.01) == 0.0 and pacer.rebases == 1
+    assert pacer.wait_s(10.02) > 0
+
+
+def test_config_is_checked():
+    with pytest.raises(ConfigError):
+        SimConfig(pace="slow")
+    with pytest.raises(ConfigError):
+        SimConfig(rate_hz=0.0)
+    with pytest.raises(ConfigError, match="physics rate"):
+        Simulator(SimConfig(rate_hz=1000.0))
+
+
+def test_fast_mode_runs_a_fixed_sim_duration(bus, router):
+    """Fast mode in-process: exactly duration × rate + 1 frames, stamps on the sim clock, exit 0."""
+    frames = []
+    bus.declare_subscriber("robot/fastbot/joint_states", lambda s: frames.append(decode_joint_state(s.payload.to_bytes())))
+    cfg = SimConfig(connect=[router], robot="fastbot", pace="fast", duration_s=2.0, rate_hz=50.0, instance="fast1",
+                    stats_period_s=0.0)
+    sim = Simulator(cfg)
+    result = []
+    time.sleep(0.3)  # let the subscription reach the router
+    thread = threading.Thread(target=lambda: result.append(sim.run()))
+    thread.start()
+    thread.join(60)
+    assert result == [0]
+    assert wait_for(lambda: len(frames) == 101, timeout=5), len(frames)
+    stamps = np.array([f.stamp for f in frames])
+    assert np.allclose(stamps, np.arange(101) * 0.02)
+    assert [f.seq for f in frames] == list(range(101)) and frames[0].stream == "fastbot"
+
+
+# ------------------------------------------------------------------------------ real process
+@pytest.mark.slow
+def test_simulator_process_commands_errors_and_sigterm(bus, router, spawn):
+    states, errors, alive = [], [], set()
+    lock = threading.Lock()
+    fresh = LayoutRegistry()  # decodes only with names the simulator announced inline
+
+    def on_state(sample):
+        arrived = time.monotonic()
+        with lock:
+            states.append((arrived, decode_joint_state(sample.payload.to_bytes())))
+
+    def on_token(sample):
+        (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(str(sample.key_expr))
+
+    bus.declare_subscriber(keys.joint_states("ares"), on_state)
+    bus.declare_subscriber("robot/ares/errors", lambda s: errors.append(decode_message(ErrorReport, s.payload.to_bytes())))
+    bus.liveliness().declare_subscriber("service/**", on_token, history=True)
+    proc = spawn("-m", "services.simulator", "--connect", router, "--instance", "t1", "--stats-period-s", "0.5")
+    assert wait_for(lambda: len(states) > 150, timeout=40), proc.output()
+    assert "service/simulator/t1" in alive
+
+    with lock:
+        first = states[-100:]
+    frame = first[-1][1]
+    assert frame.names == ares.DOF_NAMES and frame.positions.shape == (132,) and frame.velocities.shape == (132,)
+    assert frame.stream == "ares"
+    seqs = [s.seq for _, s in first]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # nothing lost on loopback
+    assert np.allclose(np.diff([s.stamp for _, s in first]), 0.01)  # sim time at 100 Hz
+    wall = first[-1][0] - first[0][0]
+    assert 0.8 < (first[-1][1].stamp - first[0][1].stamp) / wall < 1.25  # real time, roughly
+    # names inline about once a second (every 100th frame), so a fresh registry can learn them
+    inline = []
+    sub = bus.declare_subscriber(keys.joint_states("ares"), lambda s: inline.append(s.payload.to_bytes()))
+    assert wait_for(lambda: len(inline) >= 250, timeout=10)
+    sub.undeclare()
+    with_names = [p for p in inline if p[4] & FLAG_NAMES]  # byte 4 of the header holds the flags
+    assert 2 <= len(with_names) <= 3
+    seqs = [decode_joint_state(p, fresh).seq for p in with_names]
+    assert all(b - a == 100 for a, b in zip(seqs, seqs[1:]))
+    assert decode_joint_state(inline[-1], fresh).names == ares.DOF_NAMES
+
+    # a command for a few joints moves them, visibly within 0.5 s
+    pub = bus.declare_publisher(keys.joint_commands("ares"))
+    targets = {"r_elbow_z": 1.0, "l_shoulder_x": -0.5, "neck_z": 0.3}
+    idx = [ares.DOF_NAMES.index(n) for n in targets]
+    goal = np.array(list(targets.values()))
+    sent = time.monotonic()
+    pub.put(encode_joint_command(command(**targets)))
+
+    def moved_at() -> float | None:
+        with lock:
+            for arrived, s in states:
+                if arrived >= sent and np.all(np.abs(s.positions[idx]) > 0.05 * np.abs(goal)):
+                    return arrived
+        return None
+
+    assert wait_for(lambda: moved_at() is not None, timeout=5)
+    assert moved_at() - sent < 0.5
+    assert wait_for(lambda: np.allclose(states[-1][1].positions[idx], goal, atol=0.02), timeout=5)
+
+    # every kind of bad command: an error report, the process lives on, the targets stay
+    good = encode_joint_command(command(r_wrist_x=0.2))
+    bad = {
+        "decode": b"\x00garbage",
+        "wrong_length": good[:-8],
+        "unknown_joint": encode_joint_command(command(r_elbow_z=0.5, tail_x=0.1)),
+        "unknown_layout": encode_joint_command(command(r_elbow_z=0.5, r_wrist_y=0.1, l_toes_z=0.0), names_inline=False),
+        "nan": encode_joint_command(command(r_elbow_z=float("nan"))),
+        "out_of_limits": encode_joint_command(command(r_elbow_z=-1.0)),
+        "bad_gain": encode_joint_command(JointCommand(("r_elbow_z",), np.array([0.5]), kp=np.array([0.0]))),
+    }
+    for code, payload in bad.items():
+        pub.put(payload)
+        assert wait_for(lambda: any(e.code == code for e in errors), timeout=5), (code, [e.code for e in errors])
+    report = next(e for e in errors if e.code == "out_of_limits")
+    assert report.service == "simulator" and report.key == "robot/ares/joint_commands" and "r_elbow_z" in report.detail
+    assert proc.alive()
+    time.sleep(0.5)
+    with lock:
+        latest = states[-1]
+    assert latest[0] > time.monotonic() - 0.2  # still publishing
+    assert np.allclose(latest[1].positions[idx], goal, atol=0.02)  # last good targets held
+
+    assert proc.terminate() == 0
+    assert wait_for(lambda: "service/simulator/t1" not in alive, timeout=10)
