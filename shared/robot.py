@@ -1,7 +1,8 @@
 """Ares's kinematics for everyone else: names, indices, limits, site positions and Jacobians.
 
 Wraps the MuJoCo model ``models/robots/ares.xml`` (see ``models/robots/generate_ares.py``) with a
-*private* ``MjData``; only forward kinematics (``mj_kinematics`` + ``mj_comPos``), never stepping.
+*private* ``MjData``; only forward kinematics (``mj_kinematics``, plus ``mj_comPos`` for
+Jacobians), never stepping. Repeated calls with the same ``q`` reuse the computed frames.
 One instance is NOT thread-safe (every call writes its MjData); give each thread its own.
 
 Conventions (fixed; the retargeter, controller and recorder rely on them):
@@ -73,6 +74,8 @@ class Robot:
         self.limits = np.array([model.jnt_range[model.joint(n).id] for n in self.dof_names])  # (132, 2) rad
         self._jacp = np.zeros((3, model.nv))
         self._last_q: np.ndarray | None = None
+        self._com_done = False
+        self._site_ids: dict[str, int] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, free_floating: bool = False) -> Robot:
@@ -110,16 +113,16 @@ class Robot:
     def site_position(self, site: str, q: np.ndarray) -> np.ndarray:
         """World position (3,) of a named site for joint vector ``q`` (132,)."""
         self._kinematics(q)
-        return self.data.site(self._site(site)).xpos.copy()
+        return self.data.site_xpos[self._site(site)].copy()
 
     def site_rotation(self, site: str, q: np.ndarray) -> np.ndarray:
         """World rotation matrix (3, 3) of a site (sites are aligned with their body)."""
         self._kinematics(q)
-        return self.data.site(self._site(site)).xmat.reshape(3, 3).copy()
+        return self.data.site_xmat[self._site(site)].reshape(3, 3).copy()
 
     def site_jacobian(self, site: str, q: np.ndarray) -> np.ndarray:
         """Positional Jacobian (3, 132) of a site with respect to the 132 DOF, at ``q``."""
-        self._kinematics(q)
+        self._kinematics(q, com=True)
         mujoco.mj_jacSite(self.model, self.data, self._jacp, None, self._site(site))
         return self._jacp[:, self.qvel_index].copy()
 
@@ -146,20 +149,26 @@ class Robot:
         return q
 
     def _site(self, site: str) -> int:
-        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, site)
-        if sid < 0:
-            raise KeyError(f"unknown site {site!r} (known: {', '.join(SITES)})")
+        sid = self._site_ids.get(site)
+        if sid is None:
+            sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, site)
+            if sid < 0:
+                raise KeyError(f"unknown site {site!r} (known: {', '.join(SITES)})")
+            self._site_ids[site] = sid
         return sid
 
-    def _kinematics(self, q: np.ndarray) -> None:
+    def _kinematics(self, q: np.ndarray, com: bool = False) -> None:
+        """Frames for ``q``; ``com`` also computes what Jacobians need (subtree COMs, cdof)."""
         q = self._check(q)
-        if self._last_q is not None and np.array_equal(q, self._last_q):
-            return  # same pose as the previous call: frames are current
-        self.data.qpos[:] = self.model.qpos0
-        self.data.qpos[self.qpos_index] = q
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)  # mj_jacSite needs subtree_com / cdof
-        self._last_q = q.copy()
+        if self._last_q is None or not np.array_equal(q, self._last_q):
+            self.data.qpos[:] = self.model.qpos0
+            self.data.qpos[self.qpos_index] = q
+            mujoco.mj_kinematics(self.model, self.data)
+            self._last_q = q.copy()
+            self._com_done = False
+        if com and not self._com_done:
+            mujoco.mj_comPos(self.model, self.data)
+            self._com_done = True
 
 
 def unknown_dofs(names: Sequence[str]) -> list[str]:
