@@ -100,12 +100,17 @@ def main() -> int:
 
     pos = np.zeros(132)
     sent: Counter[str] = Counter()
-    # 1. paced at 10 kHz: a joint frame and a recognition result every 200 µs
     n_paced = int(PACED_RATE * PACED_SECONDS)
+    base = n_paced // 2
+    # Payloads are encoded up front, so the publisher (which shares the two cores) costs little
+    # and the figures are the recorder's.
+    paced = [(joint_payload(i, pos), recognition_payload(i)) for i in range(base)]
+    burst = [joint_payload(i, pos) for i in range(base, base + BURST_MESSAGES)]
+    # 1. paced at 10 kHz: a joint frame and a recognition result every 200 µs
     t0 = time.perf_counter()
-    for i in range(n_paced // 2):
-        joints.put(joint_payload(i, pos))
-        recog.put(recognition_payload(i))
+    for i, (jp, rp) in enumerate(paced):
+        joints.put(jp)
+        recog.put(rp)
         target = t0 + (2 * i + 2) / PACED_RATE
         while time.perf_counter() < target:
             pass
@@ -117,10 +122,9 @@ def main() -> int:
         time.sleep(0.01)
 
     # 2. burst of joint frames, as fast as the publisher goes
-    base = n_paced // 2
     t_burst = time.perf_counter()
-    for i in range(base, base + BURST_MESSAGES):
-        joints.put(joint_payload(i, pos))
+    for payload in burst:
+        joints.put(payload)
     publish_s = time.perf_counter() - t_burst
     goal = sent["paced"] + BURST_MESSAGES
     deadline = time.monotonic() + 120
@@ -167,10 +171,8 @@ def main() -> int:
 
 def rerun_rate(tmp: Path) -> dict:
     """Messages/s through the Rerun logger into an .rrd (no target; reported for information)."""
-    try:
-        from shared.recording.rerun_bench import rrd_throughput
-    except ImportError as exc:  # Rerun logging not built yet
-        return {"rrd_msgs_per_s": None, "rrd_error": str(exc)}
+    from shared.recording.rerun_log import rrd_throughput
+
     return rrd_throughput(tmp / "bench.rrd")
 
 

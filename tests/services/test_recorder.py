@@ -36,6 +36,7 @@ from shared.messages import (
 )
 from shared.recording.records import RECORD_TYPES, schema_bytes
 from tests.conftest import wait_for
+from tests.shared.test_recording_rerun import entity_paths
 
 pytestmark = pytest.mark.slow
 RERUN = Path(sys.executable).parent / "rerun"
@@ -74,10 +75,10 @@ def read_mcap(path: Path):
 
 
 def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp_path):
-    out = tmp_path / "run.mcap"
+    out, rrd = tmp_path / "run.mcap", tmp_path / "run.rrd"
     stats = StatsWatch(bus)
-    rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--stats-period-s", "0.1",
-                "--chunk-seconds", "0.2", "--instance", "t1")
+    rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--rrd", str(rrd),
+                "--stats-period-s", "0.1", "--chunk-seconds", "0.2", "--instance", "t1")
     block = zenoh.CongestionControl.BLOCK
     pubs = {k: bus.declare_publisher(k, congestion_control=block) for k in (
         keys.joint_states("ares"), keys.mocap_joint_states("cmu_02_05"), keys.events("ares"),
@@ -146,6 +147,15 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
     assert "mcap" in json.loads(md["versions"])
     proc = subprocess.run([str(RERUN), "mcap", "check", str(out)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+    # the same stream in Rerun: a valid .rrd with the robot, the mocap copy, lanes, joint plots, logs
+    proc = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    paths = entity_paths(rrd)
+    expected = {"/world/robot/ares/boxes", "/world/robot/ares/capsules", "/world/mocap/cmu_02_05/boxes",
+                "/recognition/robot/ares/jab", "/joints/robot/ares/jab", "/joints/mocap/cmu_02_05/hook",
+                "/log/events/ares", "/log/decisions/robot/ares", "/log/errors", "/log/raw", "/log/services"}
+    assert expected <= paths, expected - paths
 
 
 def test_sigkill_then_recover_loses_at_most_one_chunk(router, bus, spawn, tmp_path):

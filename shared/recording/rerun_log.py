@@ -1,0 +1,366 @@
+"""The recorder's Rerun side: what each message becomes in Rerun, the default blueprint, a thread.
+
+Entity paths (``{src}/{stream}`` is ``robot/ares`` or ``mocap/<name>``):
+
+| path | what |
+|---|---|
+| ``/world/{src}/{stream}/{boxes,capsules,ellipsoids}`` | the Ares geoms posed from that stream's joint_states; mocap streams stand beside the robot |
+| ``/joints/{src}/{stream}/{primitive}`` | time series of the DOFs that primitive uses (one line per DOF) |
+| ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1], one lane per primitive and stream |
+| ``/log/events/{robot}``, ``/log/decisions/…``, ``/log/errors``, ``/log/services``, ``/log/raw`` | text logs |
+
+Timelines: ``wall_time`` (receive time) on everything; ``sim_time`` for the robot's messages
+(their sim clock) and ``source_time`` for mocap streams (the file's clock).
+
+Usage::
+
+    logger = RerunLogger(rec, primitives=load_primitive_dofs("models/primitives"))
+    logger.log(decoded, log_ns)
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from shared.codec import JointCommand, JointState
+from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionResult
+from shared.recording.records import LivelinessRecord
+from shared.recording.topics import Decoded, RAW_PREFIX
+
+log = logging.getLogger(__name__)
+APP_ID = "ares"
+MOCAP_SPACING_M = 1.2  # mocap copies stand this far apart along +y, beside the robot at y = 0
+
+
+def load_primitive_dofs(directory: str | Path) -> dict[str, list[str]]:
+    """``{primitive name: its DOFs}`` for every primitive file in a directory (others skipped)."""
+    from shared.primitive import Primitive, PrimitiveFileError
+
+    out: dict[str, list[str]] = {}
+    for path in sorted(Path(directory).glob("*.json")):
+        try:
+            prim = Primitive.load(path)
+        except (PrimitiveFileError, ValueError) as exc:
+            log.debug("not a primitive file, no joint plot: %s (%s)", path, exc)
+            continue
+        out[prim.name] = list(prim.dofs)
+    return out
+
+
+def blueprint(streams: Sequence[tuple[str, str]], primitives: Sequence[str]) -> rrb.Blueprint:
+    """3D robot (with mocap) and the event log on the left; probability lanes and joint plots on the right."""
+    lanes = [
+        rrb.TimeSeriesView(origin=f"/recognition/{src}/{stream}/{prim}", name=f"P({prim}) · {src}/{stream}",
+                           axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True))
+        for src, stream in streams for prim in primitives
+    ] or [rrb.TimeSeriesView(origin="/recognition", name="P(C|X)", axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))]
+    joints = [rrb.TimeSeriesView(origin=f"/joints/{src}/{stream}/{prim}", name=f"{prim} joints · {src}/{stream}")
+              for src, stream in streams for prim in primitives]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/world", name="Ares and mocap"),
+                rrb.TextLogView(origin="/log", name="events, decisions, errors"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.Vertical(*lanes, name="recognition"),
+                rrb.Tabs(*joints, name="joints") if joints else rrb.TimeSeriesView(origin="/joints", name="joints"),
+                row_shares=[3, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="sim_time"),
+        collapse_panels=False,
+    )
+
+
+class _Series:
+    """Rows of one scalar entity waiting to go out in one ``send_columns`` call (one log call per
+    row costs ~100 µs; a batch of 64 rows costs about the same as one row)."""
+
+    __slots__ = ("timeline", "times", "walls", "rows", "since")
+
+    def __init__(self, timeline: str) -> None:
+        self.timeline = timeline
+        self.times: list[float] = []
+        self.walls: list[int] = []
+        self.rows: list[np.ndarray] = []
+        self.since = 0.0
+
+    def add(self, t: float, wall_ns: int, values: np.ndarray) -> None:
+        if not self.rows:
+            self.since = time.monotonic()
+        self.times.append(t)
+        self.walls.append(wall_ns)
+        self.rows.append(values)
+
+    def send(self, rec: rr.RecordingStream, path: str) -> None:
+        if not self.rows:
+            return
+        lengths = [len(r) for r in self.rows]
+        rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn(self.timeline, duration=np.asarray(self.times)),
+                     rr.TimeColumn("wall_time", timestamp=np.asarray(self.walls, dtype="datetime64[ns]"))],
+            columns=rr.Scalars.columns(scalars=np.concatenate(self.rows)).partition(lengths),
+        )
+        self.times, self.walls, self.rows = [], [], []
+
+
+class RerunLogger:
+    """Turns decoded bus messages into Rerun entities on one recording stream (single-threaded).
+    Scalar series are batched (``batch_rows`` rows or ``batch_seconds``, see :meth:`flush`)."""
+
+    def __init__(self, rec: rr.RecordingStream, *, robot_id: str = "ares", primitives: Mapping[str, Sequence[str]] | None = None,
+                 extra_dofs: Sequence[str] = (), robot_model: str | Path | None = None, robot_hz: float = 30.0,
+                 batch_rows: int = 64, batch_seconds: float = 0.1) -> None:
+        self.rec = rec
+        self.batch_rows = batch_rows
+        self.batch_seconds = batch_seconds
+        self._series: dict[str, _Series] = {}
+        self.robot_id = robot_id
+        self.primitives = {name: list(dofs) for name, dofs in (primitives or {}).items()}
+        if extra_dofs:
+            self.primitives["extra"] = list(extra_dofs)
+        self.robot_period = 1.0 / robot_hz if robot_hz > 0 else 0.0
+        self.geoms = None
+        if robot_model is not None:
+            from shared.recording.rerun_robot import RobotGeoms
+
+            self.geoms = RobotGeoms.load(robot_model)
+        self.streams: list[tuple[str, str]] = [("robot", robot_id)]
+        self._last_pose: dict[str, float] = {}
+        self._plot_index: dict[tuple[str, ...], list[tuple[str, np.ndarray]]] = {}
+        self._series_named: set[str] = set()
+        self._mocap_slot: dict[str, int] = {}
+        self.logged = 0
+
+    def _scalars(self, path: str, timeline: str, t: float, wall_ns: int, values: np.ndarray) -> None:
+        series = self._series.get(path)
+        if series is None:
+            series = self._series[path] = _Series(timeline)
+        elif series.timeline != timeline:
+            series.send(self.rec, path)
+            series.timeline = timeline
+        series.add(t, wall_ns, values)
+        if len(series.rows) >= self.batch_rows:
+            series.send(self.rec, path)
+
+    def flush(self, force: bool = False) -> None:
+        """Send scalar rows older than ``batch_seconds`` (all of them with ``force``)."""
+        now = time.monotonic()
+        for path, series in self._series.items():
+            if series.rows and (force or now - series.since >= self.batch_seconds):
+                series.send(self.rec, path)
+
+    def blueprint(self) -> rrb.Blueprint:
+        return blueprint(self.streams, [p for p in self.primitives if p != "extra"] or [])
+
+    def _stream_known(self, src: str, stream: str) -> None:
+        if (src, stream) not in self.streams:
+            self.streams.append((src, stream))
+            self.rec.send_blueprint(self.blueprint())  # a lane for the new stream
+
+    def _time(self, log_ns: int, src: str | None, t: float | None) -> None:
+        self.rec.reset_time()
+        self.rec.set_time("wall_time", timestamp=np.datetime64(log_ns, "ns"))
+        if t is not None:
+            self.rec.set_time("source_time" if src == "mocap" else "sim_time", duration=t)
+
+    def log(self, item: Decoded, log_ns: int) -> None:
+        value = item.value
+        if item.topic.startswith(RAW_PREFIX):
+            self._time(log_ns, None, None)
+            self.rec.log("log/raw", rr.TextLog(f"{item.topic[len(RAW_PREFIX):]}: {item.error}: {item.detail}", level="WARN"))
+        elif isinstance(value, (JointState, JointCommand)):
+            if isinstance(value, JointState):
+                self._joint_state(item.topic, value, log_ns)
+            else:
+                return  # commands are in MCAP; the 3D view shows the states they lead to
+        elif isinstance(value, RecognitionResult):
+            self._time(log_ns, value.source, value.stamp)
+            self._stream_known(value.source, value.stream)
+            path = f"recognition/{value.source}/{value.stream}/{value.primitive}"
+            if path not in self._series_named:
+                self.rec.log(path, rr.SeriesLines(names=[value.primitive]), static=True)
+                self._series_named.add(path)
+            self._scalars(path, "source_time" if value.source == "mocap" else "sim_time", value.stamp, log_ns,
+                          np.array([value.probability]))
+        elif isinstance(value, ControllerEvent):
+            self._time(log_ns, "robot", value.sim_time)
+            level = "WARN" if value.kind in ("rejected", "preempted", "posture_lost") else "INFO"
+            text = f"{value.kind} {value.primitive} id={value.id}"
+            if value.duration_s is not None:
+                text += f" duration={value.duration_s:.3f}s"
+            if value.target is not None:
+                text += f" target={[round(x, 3) for x in value.target]}"
+            if value.detail:
+                text += f" ({value.detail})"
+            self.rec.log(f"log/events/{item.topic.split('/')[1]}", rr.TextLog(text, level=level))
+        elif isinstance(value, DecisionEvent):
+            self._time(log_ns, value.source, value.stamp)
+            verdict = "IS" if value.decision else "is no longer"
+            self.rec.log(f"log/decisions/{value.source}/{value.stream}",
+                         rr.TextLog(f"{value.source}/{value.stream} {verdict} {value.primitive} (P={value.probability:.3f})",
+                                    level="INFO"))
+        elif isinstance(value, ErrorReport):
+            self._time(log_ns, None, None)
+            self.rec.log("log/errors", rr.TextLog(f"{value.service}: {value.key}: {value.code}: {value.detail} (x{value.count})",
+                                                  level="WARN"))
+        elif isinstance(value, LivelinessRecord):
+            self._time(log_ns, None, None)
+            self.rec.log("log/services", rr.TextLog(f"{value.key} {'up' if value.alive else 'gone'}",
+                                                    level="INFO" if value.alive else "WARN"))
+        elif isinstance(value, Prediction):
+            return  # kept in MCAP; no Rerun view yet
+        else:
+            return  # ServiceStats and the like: MCAP only
+        self.logged += 1
+
+    def _joint_state(self, topic: str, js: JointState, log_ns: int) -> None:
+        src, stream = topic.split("/")[:2]
+        self._time(log_ns, src, js.stamp)
+        base = f"{src}/{stream}"
+        if self.geoms is not None:
+            last = self._last_pose.get(base)
+            if last is None or js.stamp - last >= self.robot_period or js.stamp < last:
+                if src == "mocap" and base not in self._mocap_slot:
+                    slot = self._mocap_slot[base] = len(self._mocap_slot) + 1
+                    self.rec.log(f"world/{base}", rr.Transform3D(translation=[0.0, MOCAP_SPACING_M * slot, 0.0]), static=True)
+                self.geoms.log(self.rec, f"world/{base}", js.names, js.positions)
+                self._last_pose[base] = js.stamp
+        plots = self._plot_index.get(js.names)
+        if plots is None:
+            index = {n: i for i, n in enumerate(js.names)}
+            plots = self._plot_index[js.names] = [
+                (prim, np.array([index[d] for d in dofs if d in index], dtype=np.intp))
+                for prim, dofs in self.primitives.items()]
+        for prim, idx in plots:
+            if not len(idx):
+                continue
+            path = f"joints/{base}/{prim}"
+            if path not in self._series_named:
+                self.rec.log(path, rr.SeriesLines(names=[js.names[i] for i in idx]), static=True)
+                self._series_named.add(path)
+            self._scalars(path, "source_time" if src == "mocap" else "sim_time", js.stamp, log_ns, js.positions[idx])
+
+
+def open_recording(*, rrd: str | None = None, connect: str | None = None, serve: bool = False,
+                   bind: str = "127.0.0.1", port: int = 9876, recording_id: str | None = None) -> rr.RecordingStream:
+    """A recording stream with the requested sinks (.rrd file, live viewer, gRPC server on ``bind``)."""
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    sinks: list = []
+    if rrd:
+        Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(rrd)))
+    if connect:
+        sinks.append(rr.GrpcSink(connect))
+    if serve:
+        sinks.append(rr.GrpcServerSink(bind_ip=bind, port=port))
+    if not sinks:
+        raise ValueError("no Rerun sink: give an .rrd path, a viewer URL or serve=True")
+    rec.set_sinks(*sinks)
+    return rec
+
+
+class RerunThread(threading.Thread):
+    """Logs to Rerun off the recorder's hot path; a full queue drops (and counts) instead of blocking."""
+
+    def __init__(self, logger: RerunLogger, capacity: int) -> None:
+        super().__init__(name="rerun", daemon=True)
+        self.logger = logger
+        self.queue: queue.Queue = queue.Queue(capacity)
+        self.dropped = 0
+        self._stopping = threading.Event()
+        self.errors = 0
+
+    @classmethod
+    def from_config(cls, cfg, started_wall: float, service_log: logging.Logger) -> RerunThread:
+        from services.recorder.config import expand
+
+        rec = open_recording(rrd=expand(cfg.rrd, started_wall) if cfg.rrd else None, connect=cfg.rerun_connect,
+                             serve=cfg.rerun_serve, bind=cfg.rerun_bind, port=cfg.rerun_port)
+        model = cfg.robot_model if Path(cfg.robot_model).is_file() else None
+        if model is None:
+            service_log.warning("robot model %s not found: no 3D robot in Rerun", cfg.robot_model)
+        logger = RerunLogger(rec, robot_id=cfg.robot, primitives=load_primitive_dofs(cfg.primitives),
+                             extra_dofs=cfg.plot_dofs, robot_model=model, robot_hz=cfg.rerun_robot_hz)
+        rec.send_blueprint(logger.blueprint())
+        if cfg.rerun_serve:
+            service_log.info("Rerun gRPC server on %s:%d (rerun rerun+http://%s:%d/proxy)", cfg.rerun_bind,
+                             cfg.rerun_port, cfg.rerun_bind, cfg.rerun_port)
+        return cls(logger, cfg.rerun_queue)
+
+    @property
+    def logged(self) -> int:
+        return self.logger.logged
+
+    def put(self, item: Decoded, log_ns: int) -> None:
+        try:
+            self.queue.put_nowait((item, log_ns))
+        except queue.Full:
+            self.dropped += 1
+
+    def run(self) -> None:
+        while not (self._stopping.is_set() and self.queue.empty()):
+            try:
+                item, log_ns = self.queue.get(timeout=0.02)
+            except queue.Empty:
+                item = None
+            try:
+                if item is not None:
+                    self.logger.log(item, log_ns)
+                self.logger.flush()
+            except Exception:  # a Rerun hiccup must not end the recording
+                self.errors += 1
+                if self.errors <= 3:
+                    log.exception("Rerun logging failed for %s", item.topic if item else "a batch")
+        self.logger.flush(force=True)
+
+    def finish(self, timeout: float = 60.0) -> None:
+        self._stopping.set()
+        self.join(timeout)
+        self.logger.rec.flush()
+        self.logger.rec.disconnect()  # finishes the .rrd (footer) and closes viewer connections
+
+
+def rrd_throughput(path: str | Path, n: int = 20_000) -> dict:
+    """Messages/s the Rerun logger sustains into an .rrd (joint frames 1:1 with recognition results)."""
+    from shared import ares
+    from shared.recording.topics import Decoder
+
+    repo = Path(__file__).resolve().parents[2]
+    rec = open_recording(rrd=str(path))
+    logger = RerunLogger(rec, primitives=load_primitive_dofs(repo / "models" / "primitives"),
+                         robot_model=repo / "models" / "robots" / "ares.xml")
+    rec.send_blueprint(logger.blueprint())
+    dec = Decoder()
+    items = []
+    for i in range(n // 2):
+        pos = np.sin(0.01 * i + np.arange(132) * 0.1)
+        items.append(Decoded("robot/ares/joint_states", "JointStateRecord", b"", 0, i,
+                             JointState(ares.DOF_NAMES, pos, stamp=0.01 * i, seq=i, stream="ares")))
+        items.append(Decoded("recognition/robot/ares/jab", "RecognitionResult", b"", 0, i, RecognitionResult(
+            source="robot", stream="ares", primitive="jab", seq=i, stamp=0.01 * i, probability=0.5,
+            log_likelihood_ratio=0.0, decision=False, phase=0.5, n=2, frames=i)))
+    del dec
+    t0 = time.perf_counter()
+    now = time.time_ns()
+    for k, item in enumerate(items):
+        logger.log(item, now + k * 50_000)
+    logger.flush(force=True)
+    rec.flush()
+    rec.disconnect()
+    elapsed = time.perf_counter() - t0
+    return {"rrd_msgs_per_s": round(len(items) / elapsed, 1), "rrd_messages": len(items),
+            "rrd_robot_hz": 30.0, "rrd_bytes": Path(path).stat().st_size}

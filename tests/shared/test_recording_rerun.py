@@ -1,0 +1,114 @@
+"""Rerun side of the recorder: entity paths, posed robot geoms, blueprint, a valid .rrd."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from shared import ares
+from shared.codec import JointState, encode_joint_state, encode_message
+from shared.messages import ControllerEvent, DecisionEvent, RecognitionResult
+from shared.recording.rerun_log import RerunLogger, blueprint, load_primitive_dofs, open_recording
+from shared.recording.rerun_robot import RobotGeoms
+from shared.recording.topics import Decoder
+
+REPO = Path(__file__).resolve().parents[2]
+RERUN = Path(sys.executable).parent / "rerun"
+MODEL = REPO / "models" / "robots" / "ares.xml"
+
+
+def entity_paths(rrd: Path) -> set[str]:
+    """Entity paths in an .rrd, from ``rerun rrd print`` (one line per chunk: '... - /path - ...')."""
+    out = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True, check=True).stdout
+    return {"/" + line.split(" - /")[1].split(" ")[0] for line in out.splitlines() if " - /" in line}
+
+
+def views(container) -> list:
+    """Every view in a blueprint container tree, depth first."""
+    out = []
+    for item in getattr(container, "contents", None) or []:
+        out += views(item) if hasattr(item, "kind") else [item]
+    return out
+
+
+def test_geoms_follow_the_mujoco_pose():
+    geoms = RobotGeoms.load(MODEL)
+    q = np.random.default_rng(3).uniform(-0.5, 0.5, ares.DOF_COUNT)
+    pos, rot = geoms.robot.geom_poses(q)
+    quats = geoms.geom_quaternions()  # (x, y, z, w)
+    for g in range(len(pos)):
+        expected = np.empty(4)
+        mujoco.mju_mat2Quat(expected, rot[g].reshape(-1))  # (w, x, y, z)
+        assert abs(abs(np.dot(expected[[1, 2, 3, 0]], quats[g])) - 1) < 1e-9
+    # a subset of names poses only those DOFs (the rest at zero), in any order
+    names = ("r_elbow_z", "r_shoulder_y")
+    q2 = geoms.joint_vector(names + ("not_a_dof",), np.array([1.0, -0.5, 9.0]))
+    assert q2[ares.DOF_NAMES.index("r_elbow_z")] == 1.0 and q2[ares.DOF_NAMES.index("r_shoulder_y")] == -0.5
+    assert np.count_nonzero(q2) == 2
+
+
+def test_primitive_dofs_are_read_from_the_model_files():
+    dofs = load_primitive_dofs(REPO / "models" / "primitives")
+    assert {"jab", "hook", "elbow", "shield", "uppercut"} <= set(dofs)
+    assert all(d in ares.DOF_NAMES for names in dofs.values() for d in names)
+    assert "guard" not in dofs  # a posture file, not a primitive
+
+
+def test_blueprint_has_a_lane_per_primitive_and_stream():
+    bp = blueprint([("robot", "ares"), ("mocap", "cmu")], ["jab", "hook"])
+    origins = [str(v.origin) for v in views(bp.root_container)]
+    lanes = sorted(o for o in origins if o.startswith("/recognition/"))
+    assert lanes == ["/recognition/mocap/cmu/hook", "/recognition/mocap/cmu/jab",
+                     "/recognition/robot/ares/hook", "/recognition/robot/ares/jab"]
+    assert "/world" in origins and "/log" in origins
+    assert sum(o.startswith("/joints/") for o in origins) == 4
+
+
+def test_rrd_holds_the_expected_entities(tmp_path):
+    rrd = tmp_path / "t.rrd"
+    rec = open_recording(rrd=str(rrd))
+    logger = RerunLogger(rec, primitives={"jab": ["r_shoulder_x", "r_elbow_z"]}, robot_model=MODEL, robot_hz=0)
+    rec.send_blueprint(logger.blueprint())
+    dec = Decoder()
+    now = time.time_ns()
+    for i in range(20):
+        pos = np.full(ares.DOF_COUNT, 0.01 * i)
+        for key, stream in (("robot/ares/joint_states", "ares"), ("mocap/cmu_02_05/joint_states", "cmu_02_05")):
+            payload = encode_joint_state(JointState(ares.DOF_NAMES, pos, stamp=0.01 * i, seq=i, stream=stream))
+            logger.log(dec.decode(key, payload, now), now + i)
+        res = RecognitionResult(source="mocap", stream="cmu_02_05", primitive="jab", seq=i, stamp=0.01 * i,
+                                probability=i / 20, log_likelihood_ratio=0.0, decision=i > 10, phase=0.5, n=2, frames=i)
+        logger.log(dec.decode("recognition/mocap/cmu_02_05/jab", encode_message(res), now), now + i)
+    for payload, key in [
+        (encode_message(ControllerEvent(kind="started", id="j", primitive="jab", sim_time=0.05)), "robot/ares/events"),
+        (encode_message(DecisionEvent(source="robot", stream="ares", primitive="jab", seq=3, stamp=0.03, decision=True,
+                                      probability=0.8)), "recognition/robot/ares/jab/events"),
+        (b"junk", "robot/ares/events"),
+    ]:
+        logger.log(dec.decode(key, payload, now), now)
+    logger.flush(force=True)
+    assert ("mocap", "cmu_02_05") in logger.streams  # a new stream got its lane
+    rec.flush()
+    rec.disconnect()
+    proc = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    paths = entity_paths(rrd)
+    expected = {
+        "/world/robot/ares/boxes", "/world/robot/ares/capsules", "/world/robot/ares/ellipsoids",
+        "/world/mocap/cmu_02_05/boxes", "/world/mocap/cmu_02_05",
+        "/joints/robot/ares/jab", "/joints/mocap/cmu_02_05/jab", "/recognition/mocap/cmu_02_05/jab",
+        "/log/events/ares", "/log/decisions/robot/ares", "/log/raw",
+    }
+    assert expected <= paths, expected - paths
+
+
+@pytest.mark.parametrize("bad", [{"rrd": None, "connect": None, "serve": False}])
+def test_open_recording_needs_a_sink(bad):
+    with pytest.raises(ValueError, match="no Rerun sink"):
+        open_recording(**bad)
