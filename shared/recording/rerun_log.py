@@ -255,6 +255,14 @@ class RerunLogger:
             self._scalars(path, "source_time" if src == "mocap" else "sim_time", js.stamp, log_ns, js.positions[idx])
 
 
+def resolve(path: str | Path) -> Path:
+    """A relative path as given if it exists from here, else relative to the repository root."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return Path(__file__).resolve().parents[2] / p
+
+
 def open_recording(*, rrd: str | None = None, connect: str | None = None, serve: bool = False,
                    bind: str = "127.0.0.1", port: int = 9876, recording_id: str | None = None) -> rr.RecordingStream:
     """A recording stream with the requested sinks (.rrd file, live viewer, gRPC server on ``bind``)."""
@@ -290,11 +298,15 @@ class RerunThread(threading.Thread):
 
         rec = open_recording(rrd=expand(cfg.rrd, started_wall) if cfg.rrd else None, connect=cfg.rerun_connect,
                              serve=cfg.rerun_serve, bind=cfg.rerun_bind, port=cfg.rerun_port)
-        model = cfg.robot_model if Path(cfg.robot_model).is_file() else None
-        if model is None:
+        model = resolve(cfg.robot_model)
+        if not model.is_file():
             service_log.warning("robot model %s not found: no 3D robot in Rerun", cfg.robot_model)
-        logger = RerunLogger(rec, robot_id=cfg.robot, primitives=load_primitive_dofs(cfg.primitives),
-                             extra_dofs=cfg.plot_dofs, robot_model=model, robot_hz=cfg.rerun_robot_hz)
+        primitives = load_primitive_dofs(resolve(cfg.primitives))
+        if not primitives:
+            service_log.warning("no primitive files in %s: no per-primitive joint plots", cfg.primitives)
+        logger = RerunLogger(rec, robot_id=cfg.robot, primitives=primitives,
+                             extra_dofs=cfg.plot_dofs, robot_model=model if model.is_file() else None,
+                             robot_hz=cfg.rerun_robot_hz)
         rec.send_blueprint(logger.blueprint())
         if cfg.rerun_serve:
             service_log.info("Rerun gRPC server on %s:%d (rerun rerun+http://%s:%d/proxy)", cfg.rerun_bind,
