@@ -28,6 +28,8 @@ import math
 import numba
 import numpy as np
 
+from numba.cpython.unsafe.numbers import trailing_zeros
+
 from shared.recognition.bits import (
     ONES,
     ZERO,
@@ -37,6 +39,7 @@ from shared.recognition.bits import (
     median_bit,
     next_clear,
     next_set,
+    popcount,
     popcount_set,
     suffix_into,
 )
@@ -64,7 +67,7 @@ _SIG_BATCH = (
 )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def time_set_into(par, bits, d, ulo, uhi, out):
     """out = bins where DOF d has histogram mass in the clamped cell range (ulo, uhi)."""
     cells = int(par[P_C])
@@ -77,6 +80,14 @@ def time_set_into(par, bits, d, ulo, uhi, out):
     c1 = int(math.ceil(uhi)) - 1
     if c1 > cells - 1:
         c1 = cells - 1
+    if c1 - c0 + 1 >= span and c1 - c0 + 1 <= span + 1:
+        # The usual case (2s or 2s + 1 cells): one window word-set and the last cell's, which
+        # the window already contains when there are exactly 2s cells.
+        win = bits[1, d, c0]
+        last = bits[0, d, c1]
+        for w in range(out.shape[0]):
+            out[w] = win[w] | last[w]
+        return
     while c0 <= c1:
         if c1 - c0 + 1 >= span:
             src = bits[1, d, c0]  # union of `span` cells
@@ -88,14 +99,16 @@ def time_set_into(par, bits, d, ulo, uhi, out):
             out[w] |= src[w]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def log_mass(par, prefix, d, s, ulo, uhi):
     """log of the histogram mass of DOF d in cells (ulo, uhi) over the samples of the bins in s.
 
-    s must be non-empty. Integer sample counts are summed exactly per run of bins; only the two
-    fractional edge cells are scaled, so "no sample in range" gives exactly 0 (→ the floor).
+    s must be non-empty. The count over a run of bins [b, e) is row e minus row b of the 2-D
+    prefix sum, so the total is Σ over run ends − Σ over run starts: both are read straight off
+    bit masks, without pairing runs. Integer counts are summed exactly; only the two fractional
+    edge cells are scaled, so "no sample in range" gives exactly 0 (→ the floor).
     """
-    nb = int(par[P_B])
+    nw = int(par[P_W])
     cells = int(par[P_C])
     if uhi <= ulo:
         return par[P_LOG_FLOOR]
@@ -105,28 +118,57 @@ def log_mass(par, prefix, d, s, ulo, uhi):
     fh = int(uhi)
     if fh > cells - 1:
         fh = cells - 1
-    frl = ulo - fl
-    frh = uhi - fh
     p = prefix[d]
     il = 0
     cl = 0
     ih = 0
     ch = 0
-    b = next_set(s, 0, nb)
-    while b < nb:
-        e = next_clear(s, b, nb)
-        il += np.int64(p[e, fl]) - np.int64(p[b, fl])
-        cl += (np.int64(p[e, fl + 1]) - np.int64(p[e, fl])) - (np.int64(p[b, fl + 1]) - np.int64(p[b, fl]))
-        ih += np.int64(p[e, fh]) - np.int64(p[b, fh])
-        ch += (np.int64(p[e, fh + 1]) - np.int64(p[e, fh])) - (np.int64(p[b, fh + 1]) - np.int64(p[b, fh]))
-        b = next_set(s, e, nb)
-    count = float(ih - il) + (frh * ch - frl * cl)
+    nbins = 0
+    for w in range(nw):
+        x = s[w]
+        if x == ZERO:
+            continue
+        nbins += popcount(x)
+        carry_in = (s[w - 1] >> np.uint64(63)) if w > 0 else ZERO
+        carry_out = (s[w + 1] << np.uint64(63)) if w + 1 < nw else ZERO
+        starts = x & ~((x << U1) | carry_in)  # first bin of each run
+        ends = x & ~((x >> U1) | carry_out)  # last bin of each run
+        base = w << 6
+        while starts != ZERO:
+            r = base + int(trailing_zeros(starts))
+            a0 = np.int64(p[r, fl])
+            b0 = np.int64(p[r, fh])
+            il -= a0
+            cl -= np.int64(p[r, fl + 1]) - a0
+            ih -= b0
+            ch -= np.int64(p[r, fh + 1]) - b0
+            starts &= starts - U1
+        while ends != ZERO:
+            r = base + int(trailing_zeros(ends)) + 1
+            a0 = np.int64(p[r, fl])
+            b0 = np.int64(p[r, fh])
+            il += a0
+            cl += np.int64(p[r, fl + 1]) - a0
+            ih += b0
+            ch += np.int64(p[r, fh + 1]) - b0
+            ends &= ends - U1
+    count = float(ih - il) + (frh_of(uhi, fh) * ch - frl_of(ulo, fl) * cl)
     if count <= 0.0:
         return par[P_LOG_FLOOR]
-    return math.log(count / (popcount_set(s) * par[P_PER_BIN]))
+    return math.log(count / (nbins * par[P_PER_BIN]))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def frl_of(ulo, fl):
+    return ulo - fl
+
+
+@numba.njit(cache=True, inline="always")
+def frh_of(uhi, fh):
+    return uhi - fh
+
+
+@numba.njit(cache=True, inline="always")
 def cell_range(par, d, x):
     """Clamped cell coordinates of x − ε and x + ε for DOF d."""
     cells = par[P_C]
@@ -145,34 +187,48 @@ def _phase_bin(par, rset, slot, scratch, q, nb):
     """Bin most consistent with the newest frame: median of ∩_d T_d (∩ [q, 1] if non-empty);
     if the DOFs never agree, the median of the bins where most DOFs' values occur."""
     j = int(par[P_J])
+    nw = int(par[P_W])
     inter = rset[slot, j]
     tmp = scratch[j]
     if q > 0 and q < nb:
         suffix_into(tmp, q)
-        for w in range(tmp.shape[0]):
+        for w in range(nw):
             tmp[w] &= inter[w]
         if not is_empty(tmp):
             return median_bit(tmp, nb)
     if not is_empty(inter):
         return median_bit(inter, nb)
-    best = 0
-    for w in range(tmp.shape[0]):
-        tmp[w] = ZERO
-    for b in range(nb):
-        wi = b >> 6
-        bit = U1 << np.uint64(b & 63)
-        v = 0
-        for d in range(j):
-            if scratch[d, wi] & bit:
-                v += 1
-        if v > best:
-            best = v
-            for w in range(tmp.shape[0]):
-                tmp[w] = ZERO
-        if v == best and v > 0:
-            tmp[wi] |= bit
-    if best == 0:
-        return -1
+    # Vote: per bin, the number of DOFs whose value occurs there, kept bit-sliced (plane p holds
+    # bit p of every bin's count), so adding a set is a ripple-carry over a few words.
+    planes = 1
+    while (1 << planes) <= j:
+        planes += 1
+    cnt = np.zeros((planes, nw), dtype=np.uint64)
+    for d in range(j):
+        for w in range(nw):
+            carry = scratch[d, w]
+            p = 0
+            while carry != ZERO and p < planes:
+                t = cnt[p, w] & carry
+                cnt[p, w] ^= carry
+                carry = t
+                p += 1
+    # Bins of maximal count: walk the planes from the top, keeping the candidates that have the
+    # bit whenever at least one candidate has it.
+    for w in range(nw):
+        tmp[w] = ONES
+    found = False
+    for p in range(planes - 1, -1, -1):
+        any_set = False
+        for w in range(nw):
+            if tmp[w] & cnt[p, w]:
+                any_set = True
+        if any_set:
+            found = True
+            for w in range(nw):
+                tmp[w] &= cnt[p, w]
+    if not found:
+        return -1  # no DOF's value occurs anywhere
     return median_bit(tmp, nb)
 
 
@@ -190,22 +246,25 @@ def _push(par, prefix, bits, rset, rf, frame):
     scratch = rset[n]
     for w in range(nw):
         a[0, w] = ONES
-    q = 0
+    # Three passes rather than one, so the table loads of different DOFs are independent and
+    # the CPU keeps many in flight (one pass chains every DOF's loads on the previous DOF's set).
     for d in range(j):
         ulo, uhi = cell_range(par, d, frame[d])
         rf[k, d] = ulo
         rf[k, j + d] = uhi
+        time_set_into(par, bits, d, ulo, uhi, scratch[d])
+    q = 0
+    for d in range(j):
         t = scratch[d]
-        time_set_into(par, bits, d, ulo, uhi, t)
-        fa = first_bit(a[d], nb)
-        rf[k, 3 * j + d] = fa
-        rf[k, 2 * j + d] = lu if fa >= nb else log_mass(par, prefix, d, a[d], ulo, uhi)
         ft = first_bit(t, nb)
         if ft > q:
             q = ft
+        rf[k, 3 * j + d] = first_bit(a[d], nb)
         for w in range(nw):
             a[d + 1, w] = a[d, w] & t[w]
     rf[k, 4 * j] = q
+    for d in range(j):
+        rf[k, 2 * j + d] = lu if rf[k, 3 * j + d] >= nb else log_mass(par, prefix, d, a[d], rf[k, d], rf[k, j + d])
 
     m = count if count < n else n
     tmp = scratch[j]
