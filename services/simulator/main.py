@@ -4,7 +4,9 @@ for any subset of DOFs, by name), steps physics at the model timestep, and publi
 ``--rate-hz``. Bad commands are reported on ``robot/{robot}/errors`` and ignored.
 
 Sim time drives everything: in ``--pace realtime`` each frame's sim time is due at a wall time
-computed from one absolute start (no drift accumulation); ``--pace fast`` steps as fast as it can.
+computed from one absolute start (no drift accumulation); ``--pace fast`` steps as fast as it can
+(blocking rather than dropping frames when the bus is congested). Sim time 0 starts once a
+joint_states subscriber matches, or after ``--wait-subscriber-s``, so the first frames are not lost.
 
 Run: ``ares sim --connect tcp/127.0.0.1:7447 [--pace fast] [--free-floating] [--rate-hz 100]``
 """
@@ -13,8 +15,11 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+
+import zenoh
 
 from shared import ares, keys
 from shared.codec import (CodecError, JointState, LayoutAnnouncer, NonFiniteError, UnknownLayoutError,
@@ -38,6 +43,8 @@ class SimConfig(ServiceConfig):
     velocities: bool = field(default=True, metadata={"help": "include joint velocities in joint_states"})
     names_every_s: float = field(default=1.0, metadata={"help": "send joint names inline this often (s of sim time)"})
     duration_s: float = field(default=0.0, metadata={"help": "stop after this much sim time (0 = run until SIGTERM)"})
+    wait_subscriber_s: float = field(default=5.0, metadata={
+        "help": "before sim time starts, wait up to this long for a joint_states subscriber (0 = start at once)"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -49,6 +56,8 @@ class SimConfig(ServiceConfig):
             raise ConfigError("names_every_s must be > 0")
         if not (self.duration_s >= 0):
             raise ConfigError("duration_s must be ≥ 0")
+        if not (self.wait_subscriber_s >= 0):
+            raise ConfigError("wait_subscriber_s must be ≥ 0")
 
 
 class Simulator(Service):
@@ -76,12 +85,15 @@ class Simulator(Service):
         return keys.errors(f"robot/{self.cfg.robot}")
 
     def start(self) -> None:
-        self._pub = self.session.declare_publisher(self.state_key)
+        # Fast mode is not bound to the wall clock, so back-pressure beats dropping frames;
+        # real time must never stall the physics, so it drops under congestion (the default).
+        congestion = zenoh.CongestionControl.BLOCK if self.cfg.pace == "fast" else zenoh.CongestionControl.DROP
+        self._pub = self.session.declare_publisher(self.state_key, congestion_control=congestion)
         self._sub = self.session.declare_subscriber(self.command_key, self._on_command)
         self.log.info("simulating %s: %d DOF, timestep %g s, publishing %s at %g Hz, pace %s%s",
                       self.cfg.robot, len(self.physics.dof_names), self.physics.timestep, self.state_key,
                       self.cfg.rate_hz, self.cfg.pace, ", free-floating" if self.cfg.free_floating else "")
-        self.pacer = Pacer()
+        self._wait_until = time.monotonic() + self.cfg.wait_subscriber_s
 
     # --------------------------------------------------------------- subscriber thread
     def _on_command(self, sample) -> None:
@@ -109,6 +121,12 @@ class Simulator(Service):
 
     # --------------------------------------------------------------- main thread
     def step(self) -> float:
+        if self.pacer is None:  # not started: sim time 0 begins when someone listens (or on timeout)
+            if not self._pub.matching_status.matching and time.monotonic() < self._wait_until:
+                return 0.02
+            self.pacer = Pacer()
+            self.log.info("sim time starts (%s)", "subscriber matched" if self._pub.matching_status.matching
+                          else "no subscriber yet")
         t = self.frame * self.period
         if self.cfg.duration_s and t > self.cfg.duration_s + 1e-9:
             self.stop()

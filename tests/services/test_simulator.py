@@ -114,13 +114,12 @@ def test_fast_mode_runs_a_fixed_sim_duration(bus, router):
     cfg = SimConfig(connect=[router], robot="fastbot", pace="fast", duration_s=2.0, rate_hz=50.0, instance="fast1",
                     stats_period_s=0.0)
     sim = Simulator(cfg)
-    result = []
-    time.sleep(0.3)  # let the subscription reach the router
+    result = []  # no sleep here: the simulator itself waits until our subscriber matches
     thread = threading.Thread(target=lambda: result.append(sim.run()))
     thread.start()
     thread.join(60)
     assert result == [0]
-    assert wait_for(lambda: len(frames) == 101, timeout=5), len(frames)
+    assert wait_for(lambda: len(frames) == 101, timeout=5), (len(frames), sorted(set(range(101)) - {f.seq for f in frames}))
     stamps = np.array([f.stamp for f in frames])
     assert np.allclose(stamps, np.arange(101) * 0.02)
     assert [f.seq for f in frames] == list(range(101)) and frames[0].stream == "fastbot"
