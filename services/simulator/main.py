@@ -14,6 +14,7 @@ Run: ``ares sim --connect tcp/127.0.0.1:7447 [--pace fast] [--free-floating] [--
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -115,6 +116,10 @@ class Simulator(Service):
         except CommandError as exc:
             self.report_error(exc.code, exc.detail, self.command_key)
             return
+        except Exception as exc:  # a bug here must not kill the subscriber or the service
+            self.log.exception("unexpected error handling a joint command")
+            self.report_error("internal", f"{type(exc).__name__}: {exc}", self.command_key)
+            return
         self.physics.set_targets(update)
         with self._count_lock:
             self.counters["commands"] += 1
@@ -166,6 +171,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         sim = Simulator(cfg)
     except (ConfigError, ValueError, OSError) as exc:
-        print(f"ares sim: error: {exc}")
+        print(f"ares sim: error: {exc}", file=sys.stderr)
         return 2
     return sim.run()
