@@ -142,20 +142,19 @@ def torso_section(z: float) -> tuple[float, float]:
 
 def arm(side: str) -> Body:
     m = (lambda v: v) if side == "l" else mirror
-    g = side
 
     def limb(part, pos, geoms, sites=None, children=None):
         return Body(f"{side}_{part}", m(pos), geoms, {f"{side}_{k}": m(v) for k, v in (sites or {}).items()},
                     children or [], side_limits(part, side))
 
-    fingers = limb("fingers", (0, 0.095, 0), [Geom("box", MASS["fingers"], (0.040, 0.040, 0.012), m((0, 0.040, 0)), group=g)])
+    fingers = limb("fingers", (0, 0.095, 0), [Geom("box", MASS["fingers"], (0.040, 0.040, 0.012), m((0, 0.040, 0)), group=side)])
     # The fist site is at the knuckles (8 cm from the wrist, in the hand body), so where a fist
     # lands does not depend on how the finger unit is curled.
-    wrist = limb("wrist", (0, 0.26, 0), [Geom("box", MASS["wrist"], (0.042, 0.045, 0.015), m((0, 0.045, 0)), group=g)],
+    wrist = limb("wrist", (0, 0.26, 0), [Geom("box", MASS["wrist"], (0.042, 0.045, 0.015), m((0, 0.045, 0)), group=side)],
                  {"fist": (0, 0.08, 0)}, [fingers])
-    elbow = limb("elbow", (0, 0.30, 0), [Geom("capsule", MASS["elbow"], (0.037,), fromto=m((0, 0.03, 0, 0, 0.23, 0)), group=g)],
+    elbow = limb("elbow", (0, 0.30, 0), [Geom("capsule", MASS["elbow"], (0.037,), fromto=m((0, 0.03, 0, 0, 0.23, 0)), group=side)],
                  {"elbow": (0, 0, 0), "forearm": (0, 0.13, 0)}, [wrist])
-    shoulder = limb("shoulder", (-0.04, 0.18, 0), [Geom("capsule", MASS["shoulder"], (0.040,), fromto=m((0, 0.045, 0, 0, 0.26, 0)), group=g)],
+    shoulder = limb("shoulder", (-0.04, 0.18, 0), [Geom("capsule", MASS["shoulder"], (0.040,), fromto=m((0, 0.045, 0, 0, 0.26, 0)), group=side)],
                     children=[elbow])
     clav = limb("clavicle", (0.04, 0.02, -0.03), [Geom("capsule", MASS["clavicle"], (0.025,), fromto=m((0, 0, 0, -0.04, 0.18, 0)), group="none")],
                 children=[shoulder])
