@@ -105,7 +105,7 @@ def _heading(positions: np.ndarray, right: int, left: int, left_dir: np.ndarray,
     norm = np.linalg.norm(v, axis=1)
     psi = np.arctan2(np.cross(left_dir, v) @ up, v @ left_dir)
     # a hip line pointing straight up (lying on one side) has no heading: keep the previous one
-    bad = norm < 1e-6 * max(1.0, float(norm.max(initial=0.0)))
+    bad = norm < 0.1 * np.linalg.norm(positions[:, left] - positions[:, right], axis=1)  # within ~6° of vertical
     for i in np.flatnonzero(bad):
         psi[i] = psi[i - 1] if i > 0 else 0.0
     return psi
@@ -209,6 +209,14 @@ class Retargeter:
         p = np.stack([yaw_off.apply(p[:, j]) for j in range(len(sk.names))], axis=1)
         base, corrections, axes = self._rest(motion, smap, g, p, left_src, up, C)
         return g, p, base, corrections, axes
+
+    def rest_rotations(self, motion: Motion, smap: SkeletonMap) -> list[Rotation]:
+        """World rotation of every source joint at the rest pose this clip is retargeted against
+        (aligned, map twists applied; source axes, heading removed). This pose maps to Ares's zero."""
+        _, _, base, corrections, axes = self._prepare(motion, smap)
+        twists = {k: np.radians(v) for k, v in (smap.twist_deg or {}).items()}
+        corrections = self._apply_twists(motion.skeleton, corrections, axes, twists, smap.to_ares)
+        return [c * b for c, b in zip(corrections, base)]
 
     def calibrate(self, motions: list[Motion], smap: SkeletonMap, frames_per_clip: int = 40) -> dict[str, float]:
         """Rest twists (degrees) tuned on frames pooled from several clips of one skeleton: a

@@ -1,0 +1,128 @@
+"""Retargeting real clips of ../shared/mocap to Ares: rest pose -> zero pose, limb directions
+against MuJoCo forward kinematics, clamping, resampling, map selection and map errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from shared import ares
+from shared.mocap import Motion, read_bvh, read_motion
+from shared.mocap.retarget import TARGET_MEDIAN_DEG, Retargeter
+from shared.mocap.skeletons import SkeletonMap, SkeletonMapError, find_map
+
+MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
+CLIPS = {
+    "bandai-namco": MOCAP / "bandai-namco-1" / "dataset-1_punch_normal_001.bvh",
+    "cmu-asf": MOCAP / "cmu" / "asfamc" / "02_05.amc",
+    "cmu-bvh": MOCAP / "cmu" / "bvh" / "01_01.bvh",
+    "boxing-toes": MOCAP / "other" / "Boxing_Toes.bvh",
+}
+
+
+@pytest.fixture(scope="module")
+def rt() -> Retargeter:
+    return Retargeter()
+
+
+@pytest.fixture(scope="module")
+def clips() -> dict[str, Motion]:
+    out = {}
+    for name, path in CLIPS.items():
+        m = read_motion(path)
+        out[name] = m if m.frame_count <= 700 else m.frames(0, 700)
+    return out
+
+
+def _posed(motion: Motion, world: list[Rotation]) -> Motion:
+    """A one-frame clip of the motion's skeleton whose joints have the given world rotations."""
+    sk = motion.skeleton
+    quats = np.zeros((1, len(sk.names), 4))
+    for j, p in enumerate(sk.parents):
+        quats[0, j] = (world[j] if p < 0 else world[p].inv() * world[j]).as_quat()
+    trans = None if motion.local_translations is None else motion.local_translations[:1].copy()
+    return Motion(sk, motion.frame_time, quats, np.zeros((1, 3)), motion.path, 0, trans)
+
+
+def test_each_dataset_finds_its_map(clips):
+    assert {name: find_map(m).name for name, m in clips.items()} == {n: n for n in CLIPS}
+
+
+@pytest.mark.parametrize("name", list(CLIPS))
+def test_rest_pose_retargets_to_the_zero_pose(rt, clips, name):
+    motion = clips[name]
+    smap = find_map(motion)
+    rest = _posed(motion, rt.rest_rotations(motion, smap))
+    if smap.rest.pose == "frame":
+        # the map reads its rest from a frame: this posed frame is then the base, already aligned
+        # and twisted, so the map's twists must not be applied a second time
+        smap = smap.model_copy(update={"rest": smap.rest.model_copy(update={"frame": 0}), "twist_deg": {}})
+    result = rt(rest, smap)
+    assert result.q.shape == (1, ares.DOF_COUNT)
+    assert np.abs(result.q).max() < 1e-6, ares.DOF_NAMES[int(np.abs(result.q).argmax())]
+    assert result.quality.median_deg < 1e-3
+
+
+def test_cmu_bvh_rest_frame_lines_every_bone_up_with_ares(rt):
+    """Frame 0 of the cgspeed conversion is its T-pose: every bone must point like Ares's."""
+    result = rt(read_bvh(CLIPS["cmu-bvh"]).frames(0, 3))
+    # most bones exactly; the calibrated rest twists (tuned on motion, not on this frame) push a few
+    # forearm/hand DOFs into their limits here, and the spine chord bends over 24 joints
+    assert np.median(list(result.quality.per_limb.values())) < 0.5
+    assert max(result.quality.per_limb.values()) < TARGET_MEDIAN_DEG
+
+
+@pytest.mark.parametrize("name", list(CLIPS))
+def test_limb_direction_error_is_under_target_on_real_clips(rt, clips, name):
+    result = rt(clips[name])
+    q = result.quality
+    assert q.median_deg <= TARGET_MEDIAN_DEG, q.as_dict()
+    arms = [v for k, v in q.per_limb.items() if k.endswith(("upper_arm", "forearm"))]
+    assert len(arms) == 4 and max(arms) <= TARGET_MEDIAN_DEG, q.per_limb
+    lim = rt.robot.limits
+    assert np.all(result.q >= lim[:, 0] - 1e-12) and np.all(result.q <= lim[:, 1] + 1e-12)
+    assert 0.0 <= result.clamp_rate <= 1.0 and result.clamped.shape == (result.frame_count,)
+
+
+def test_elbow_flexion_maps_to_the_elbow_hinge(rt):
+    """Boxing's zero pose is a T-pose; swinging the left forearm 90° forward is l_elbow_z = -90°."""
+    motion = read_bvh(CLIPS["boxing-toes"]).frames(0, 1)
+    smap = find_map(motion).model_copy(update={"twist_deg": {}})
+    sk = motion.skeleton
+    world = [Rotation.identity()] * len(sk.names)
+    world[sk.index("Hips")] = Rotation.identity()
+    flex = Rotation.from_euler("y", -90, degrees=True)  # source +x (left) -> +z (forward)
+    for j in ("LeftElbow", "LeftWrist"):
+        world[sk.index(j)] = flex
+    result = rt(_posed(motion, world), smap)
+    q = dict(zip(ares.DOF_NAMES, np.degrees(result.q[0])))
+    assert q["l_elbow_z"] == pytest.approx(-90.0, abs=1e-6)
+    assert abs(q["l_elbow_x"]) < 1e-6 and abs(q["l_elbow_y"]) < 1e-6
+    assert abs(q["r_elbow_z"]) < 1e-6
+
+
+def test_resampling_changes_the_rate_not_the_motion(rt, clips):
+    motion = clips["cmu-asf"].frames(0, 241)  # 2 s at 120 fps
+    full = rt(motion, quality=False)
+    half = rt(motion, rate_hz=60.0, quality=False)
+    assert half.frame_count == 121 and half.fps == 60.0
+    assert np.allclose(np.diff(half.times), 1 / 60)
+    assert list(half.frames[:3]) == [1, 3, 5]  # AMC frames count from 1
+    assert np.abs(half.q - full.q[::2]).max() < 1e-6
+
+
+def test_map_errors_are_specific(tmp_path, clips):
+    data = json.loads((Path(__file__).resolve().parents[2] / "models" / "skeletons" / "boxing-toes.json").read_text())
+    data["joints"][0]["source"] = "Thorax"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    with pytest.raises(SkeletonMapError, match=r"does not fit .*Boxing_Toes.bvh: no joints Thorax"):
+        SkeletonMap.load(bad).check_skeleton(clips["boxing-toes"].skeleton, str(CLIPS["boxing-toes"]))
+    data["joints"][0]["ares"] = ["spine_01", "l_elbowz"]
+    bad.write_text(json.dumps(data))
+    with pytest.raises(SkeletonMapError, match=r"bad.json: joints: 'l_elbowz' is not an Ares joint"):
+        SkeletonMap.load(bad)
