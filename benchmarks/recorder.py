@@ -2,8 +2,9 @@
 
 A real recorder process records a real Zenoh router (in this process) fed by real publishers:
 1. paced: 10,000 msg/s for a few seconds (half 132-DOF joint frames, half RecognitionResults);
-2. burst: joint frames as fast as the publisher can push them; the recorder's sustained rate is
-   messages / (time from the first publish until its stats say all were written).
+2. bursts (3, median reported): 40,000 joint frames as fast as the publisher can push them; the
+   recorder's sustained rate is messages / (time from the first publish until its stats say all
+   were written).
 Then SIGTERM; the MCAP is read back and every (topic, seq) counted: ``lost`` = sent − recorded.
 ``rrd_msgs_per_s`` logs the same kind of stream through the Rerun logger into an .rrd file.
 
@@ -24,6 +25,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import psutil
 import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,6 +43,7 @@ TARGET_MSGS_PER_S = 10_000
 PACED_RATE = 10_000
 PACED_SECONDS = 3.0
 BURST_MESSAGES = 40_000
+BURSTS = 3
 RNG = np.random.default_rng(8)
 
 
@@ -121,17 +124,27 @@ def main() -> int:
     while written["n"] < sent["paced"] and time.monotonic() < deadline:
         time.sleep(0.01)
 
-    # 2. burst of joint frames, as fast as the publisher goes
-    t_burst = time.perf_counter()
-    for payload in burst:
-        joints.put(payload)
-    publish_s = time.perf_counter() - t_burst
-    goal = sent["paced"] + BURST_MESSAGES
-    deadline = time.monotonic() + 120
-    while written["n"] < goal and time.monotonic() < deadline:
-        time.sleep(0.005)
-    burst_s = time.perf_counter() - t_burst
-    sent["burst"] = BURST_MESSAGES
+    # 2. bursts of joint frames, as fast as the publisher goes; the median of BURSTS is reported
+    rates, publish_rates, cpu_us = [], [], []
+    recorder_ps = psutil.Process(proc.pid)
+    goal = sent["paced"]
+    for trial in range(BURSTS):
+        offset = trial * BURST_MESSAGES
+        payloads = burst if trial == 0 else [joint_payload(base + offset + k, pos) for k in range(BURST_MESSAGES)]
+        goal += BURST_MESSAGES
+        cpu0 = recorder_ps.cpu_times()
+        t_burst = time.perf_counter()
+        for payload in payloads:
+            joints.put(payload)
+        publish_s = time.perf_counter() - t_burst
+        deadline = time.monotonic() + 120
+        while written["n"] < goal and time.monotonic() < deadline:
+            time.sleep(0.005)
+        rates.append(BURST_MESSAGES / (time.perf_counter() - t_burst))
+        cpu1 = recorder_ps.cpu_times()
+        cpu_us.append((cpu1.user + cpu1.system - cpu0.user - cpu0.system) / BURST_MESSAGES * 1e6)
+        publish_rates.append(BURST_MESSAGES / publish_s)
+    sent["burst"] = BURSTS * BURST_MESSAGES
 
     proc.terminate()
     code = proc.wait(60)
@@ -145,8 +158,8 @@ def main() -> int:
             seqs.setdefault(channel.topic, set()).add(message.sequence)
     got_joint = len(seqs.get(keys.joint_states(ares.ROBOT), set()))
     got_recog = len(seqs.get(keys.recognition("robot", ares.ROBOT, "jab"), set()))
-    lost = (n_paced // 2 + BURST_MESSAGES - got_joint) + (n_paced // 2 - got_recog)
-    msgs_per_s = BURST_MESSAGES / burst_s
+    lost = (n_paced // 2 + sent["burst"] - got_joint) + (n_paced // 2 - got_recog)
+    msgs_per_s = float(np.median(rates))
 
     rrd = rerun_rate(tmp)
     result = {
@@ -154,8 +167,14 @@ def main() -> int:
         "lost": int(lost),
         "rrd_msgs_per_s": rrd.get("rrd_msgs_per_s"),
         "paced_rate_msgs_per_s": round(sent["paced"] / paced_elapsed, 1),
-        "burst_publish_msgs_per_s": round(BURST_MESSAGES / publish_s, 1),
+        "burst_msgs_per_s_trials": [round(r, 1) for r in rates],
+        # CPU the recorder spends per message (all its threads): independent of how loaded the
+        # shared machine is, unlike the wall-clock rate above
+        "recorder_cpu_us_per_msg": round(float(np.median(cpu_us)), 1),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "burst_publish_msgs_per_s": round(float(np.median(publish_rates)), 1),
         "burst_messages": BURST_MESSAGES,
+        "bursts": BURSTS,
         "paced_messages": sent["paced"],
         "dof": ares.DOF_COUNT,
         "mcap_bytes": mcap_path.stat().st_size,

@@ -29,6 +29,8 @@ from shared.recording.topics import Decoded, Decoder
 from shared.service import Service
 
 POLL_BATCH = 4096
+DELETE = zenoh.SampleKind.DELETE
+PUT = zenoh.SampleKind.PUT
 IDLE_WAIT_S = 0.002
 
 
@@ -165,6 +167,7 @@ class Recorder(Service):
                     break
                 self.handle_sample(sample)
                 got += 1
+        self.counters["received"] += got
         while self.liveliness_handler is not None:
             try:
                 sample = self.liveliness_handler.try_recv()
@@ -174,7 +177,7 @@ class Recorder(Service):
             if sample is None:
                 break
             now = time.time_ns()
-            self.emit(self.decoder.liveliness(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, now), now)
+            self.emit(self.decoder.liveliness(str(sample.key_expr), sample.kind == PUT, now), now)
             got += 1
         if got and self.writer is not None:
             self.writer.wake.set()
@@ -183,8 +186,7 @@ class Recorder(Service):
     def handle_sample(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()
         key = str(sample.key_expr)
-        self.counters["received"] += 1
-        if sample.kind == zenoh.SampleKind.DELETE:
+        if sample.kind == DELETE:
             from shared.recording.topics import raw
 
             rec = raw(key, b"", now, "delete", "a DELETE sample (no payload)")

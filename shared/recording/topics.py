@@ -19,8 +19,8 @@ import base64
 import math
 from dataclasses import dataclass
 
+import orjson
 import zenoh
-from pydantic_core import to_json
 
 from shared import keys
 from shared.codec import (
@@ -98,7 +98,8 @@ class Decoder:
 
     def __init__(self) -> None:
         self._kinds: dict[str, str | None] = {}
-        self._names_json: dict[tuple[str, ...], str] = {}
+        self._names_json: dict[tuple[str, ...], orjson.Fragment] = {}
+        self._names_by_id: dict[int, tuple[tuple[str, ...], orjson.Fragment]] = {}
         self._seq: dict[str, int] = {}
 
     def kind(self, key: str) -> str | None:
@@ -139,25 +140,35 @@ class Decoder:
         self._seq[key] = n + 1
         return n & 0xFFFFFFFF
 
+    def _names(self, names: tuple[str, ...]) -> orjson.Fragment:
+        """The names list as pre-serialized JSON, once per layout (looked up by identity: the codec
+        hands out the registry's tuple, and hashing 132 strings per frame is measurable)."""
+        hit = self._names_by_id.get(id(names))
+        if hit is not None and hit[0] is names:
+            return hit[1]
+        fragment = self._names_json.get(names)
+        if fragment is None:
+            fragment = self._names_json[names] = orjson.Fragment(orjson.dumps(list(names)))
+        if len(self._names_by_id) > 1000:
+            self._names_by_id.clear()
+        self._names_by_id[id(names)] = (names, fragment)
+        return fragment
+
     def _joint(self, key: str, js: JointState | JointCommand, kind: str, recv_ns: int) -> Decoded:
         if not math.isfinite(js.stamp):
             return raw(key, b"", recv_ns, "nonfinite", f"joint frame stamp is {js.stamp}")
-        names = self._names_json.get(js.names)
-        if names is None:
-            names = self._names_json[js.names] = to_json(list(js.names)).decode()
         extra = js.velocities if kind == "state" else js.kp
-        # Hand-assembled JSON of JointStateRecord in the model's field order, with pydantic-core's
-        # Rust float formatting (shortest round-trip, ~10x faster than Python's float repr); the
-        # names list is formatted once per layout. Tests check it equals model_dump_json().
-        extra_json = "null" if extra is None else to_json(extra.tolist()).decode()
-        text = (
-            f'{{"kind":"{kind}","stream":{to_json(js.stream).decode()},"seq":{int(js.seq)},"stamp":{to_json(float(js.stamp)).decode()},'
-            f'"names":{names},"positions":{to_json(js.positions.tolist()).decode()},'
-            f'"velocities":{extra_json if kind == "state" else "null"},'
-            f'"kp":{extra_json if kind == "command" else "null"},'
-            f'"source":{to_json(js.source).decode()},"frame":{int(js.frame)}}}'
-        )
-        return Decoded(key, JOINT_SCHEMA, text.encode(), seconds_to_ns(js.stamp, recv_ns), js.seq & 0xFFFFFFFF, js)
+        # JointStateRecord's fields in the model's order, serialized by orjson straight from the
+        # numpy arrays (shortest round-trip floats, ~4x faster than building the model); tests
+        # check the bytes equal JointStateRecord(...).model_dump_json().
+        record = {
+            "kind": kind, "stream": js.stream, "seq": int(js.seq), "stamp": float(js.stamp),
+            "names": self._names(js.names), "positions": js.positions,
+            "velocities": extra if kind == "state" else None, "kp": extra if kind == "command" else None,
+            "source": js.source, "frame": int(js.frame),
+        }
+        data = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY)
+        return Decoded(key, JOINT_SCHEMA, data, seconds_to_ns(js.stamp, recv_ns), js.seq & 0xFFFFFFFF, js)
 
 
 def raw(key: str, payload: bytes, recv_ns: int, error: str, detail: str) -> Decoded:

@@ -190,3 +190,42 @@ def test_sigkill_then_recover_loses_at_most_one_chunk(router, bus, spawn, tmp_pa
     assert n - per_chunk <= len(seqs) <= n, (len(seqs), per_chunk)  # at most the open chunk is lost
     check = subprocess.run([str(RERUN), "mcap", "check", str(fixed)], capture_output=True, text=True)
     assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_live_viewer_and_loopback_server(router, bus, spawn, tmp_path):
+    """--rerun-connect streams into a running Rerun (here `rerun --save`), --rerun-serve listens on loopback."""
+    import psutil
+    import rerun_cli
+
+    from tests.conftest import free_port
+
+    viewer_port, serve_port = free_port(), free_port()
+    live = tmp_path / "live.rrd"
+    viewer = subprocess.Popen([str(Path(rerun_cli.__file__).parent / "rerun"), "--bind", "127.0.0.1", "--port",
+                               str(viewer_port), "--save", str(live)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_for(lambda: any(c.laddr.port == viewer_port and c.status == psutil.CONN_LISTEN
+                                    for c in psutil.Process(viewer.pid).net_connections()), 20)
+        stats = StatsWatch(bus)
+        rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", "", "--stats-period-s", "0.1",
+                    "--rerun-connect", f"rerun+http://127.0.0.1:{viewer_port}/proxy",
+                    "--rerun-serve", "--rerun-port", str(serve_port))
+        pub = bus.declare_publisher(keys.events("ares"), congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_subscribed(pub), rec.output()
+        listening = [c.laddr for c in psutil.Process(rec.proc.pid).net_connections()
+                     if c.status == psutil.CONN_LISTEN and c.laddr.port == serve_port]
+        assert [a.ip for a in listening] == ["127.0.0.1"]  # loopback only by default
+        pub.put(encode_message(ControllerEvent(kind="rejected", id="x", primitive="jab", sim_time=0.5, code="out_of_range")))
+        assert wait_for(lambda: stats.get("received") >= 1, 20)
+        assert rec.terminate() == 0
+        # `rerun --save` never writes a footer (it is only ever killed), so check the data, not the footer
+        def arrived() -> bool:
+            if not live.exists():
+                return False
+            ok = subprocess.run([str(RERUN), "rrd", "verify", "--check-footers", "false", str(live)],
+                                capture_output=True).returncode == 0
+            return ok and "/log/events/ares" in entity_paths(live)
+        assert wait_for(arrived, 20)
+    finally:
+        viewer.kill()
+        viewer.wait(10)

@@ -79,10 +79,17 @@ def test_joint_record_is_the_models_json_and_matches_its_schema():
     assert back.positions == js.positions.tolist()  # exact round trip of every float
     assert rec.publish_ns == 12_500_000_000 and rec.sequence == 41
 
-    cmd = JointCommand(("r_elbow_x", "r_elbow_y"), np.array([0.1, -0.2]), kp=np.array([50.0, 60.0]), stamp=1.0, seq=3)
+    cmd = JointCommand(("r_elbow_x", "r_elbow_y"), np.array([0.1, -0.2]), kp=np.array([50.0, 60.0]), stamp=1.0, seq=3,
+                       stream="äres \"2\"", source="ü/ß.bvh")
     rec = dec.decode("robot/ares/joint_commands", encode_joint_command(cmd), recv_ns=5)
+    model = JointStateRecord(kind="command", stream="äres \"2\"", seq=3, stamp=1.0, names=["r_elbow_x", "r_elbow_y"],
+                             positions=[0.1, -0.2], kp=[50.0, 60.0], source="ü/ß.bvh")
+    assert rec.data == model.model_dump_json().encode()
     back = decode_message(JointStateRecord, rec.data)
     assert back.kind == "command" and back.kp == [50.0, 60.0] and back.velocities is None
+    tiny = JointState(("a_x",), np.array([5e-324]), stamp=1e20)
+    assert dec._joint("k", tiny, "state", 0).data == JointStateRecord(
+        stamp=1e20, seq=0, names=["a_x"], positions=[5e-324]).model_dump_json().encode()
 
 
 def test_json_messages_are_validated_and_timed_by_their_own_clock():
@@ -239,3 +246,34 @@ def test_recover_rejects_non_mcap(tmp_path):
     bad.write_bytes(b"hello world")
     with pytest.raises(RecoverError, match="not an MCAP file"):
         recover(bad, tmp_path / "y.mcap")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--mcap", ""], "nothing to record into"),
+    (["--chunk-seconds", "0"], "chunk_seconds must be > 0"),
+    (["--keys"], "at least one key expression"),
+    (["--compression", "lz5"], "invalid choice"),
+    (["--rerun-port", "70000", "--rerun-serve"], "rerun_port must be a TCP port"),
+])
+def test_recorder_config_errors_are_clear(argv, message, capsys):
+    from services.recorder.main import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_recover_command_reports_counts(tmp_path, capsys):
+    from services.recover.main import main
+
+    sink = McapSink(tmp_path / "k.mcap", chunk_bytes=16 * 1024)
+    write_mixed(sink, 50)
+    sink.close()
+    data = (tmp_path / "k.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    assert main([str(tmp_path / "cut.mcap")]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["truncated"] and 0 < report["messages"] < 50 + 13 + 5
+    assert len(read_all(tmp_path / "cut.recovered.mcap")[0]) == report["messages"]
+    (tmp_path / "not.mcap").write_bytes(b"nope")
+    assert main([str(tmp_path / "not.mcap")]) == 2
