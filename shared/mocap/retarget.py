@@ -43,6 +43,9 @@ CLAMP_TOLERANCE_DEG = 1.0  # a frame counts as clamped if some DOF was moved by 
 TWIST_FRAMES = 60  # frames the twist search looks at
 TWIST_STEP_DEG = 15.0
 RUN_STEP_DEG = 45.0
+# cost (rad of limit excess per frame) of one radian of twist: a twist must earn its keep, so an
+# ill-determined one (no motion that needs it) stays near zero
+TWIST_PENALTY = 0.02
 
 
 @dataclass
@@ -380,7 +383,7 @@ class Retargeter:
                 tg = dict(targets)
                 for x in group:
                     turn(tg, x, theta)
-                return sum(chain_cost(e, tg) for e in affected.values()) + 1e-6 * m * abs(theta)
+                return sum(chain_cost(e, tg) for e in affected.values()) + TWIST_PENALTY * m * abs(theta)
 
             coarse = np.radians(np.arange(-180, 180, TWIST_STEP_DEG))
             best = float(coarse[int(np.argmin([cost(t) for t in coarse]))])
@@ -406,7 +409,7 @@ class Retargeter:
                 tg = dict(targets)
                 for x, t in zip(run, total):
                     turn(tg, x, t)
-                c = sum(chain_cost(e, tg) for e in affected.values()) + 1e-6 * m * float(np.abs(combo).sum())
+                c = sum(chain_cost(e, tg) for e in affected.values()) + TWIST_PENALTY * m * float(np.abs(combo).sum())
                 if c < best_cost:
                     best, best_cost = np.cumsum(combo), c
             tg = dict(targets)
