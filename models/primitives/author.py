@@ -31,7 +31,7 @@ if str(REPO) not in sys.path:  # run as a plain script from anywhere
     sys.path.insert(0, str(REPO))
 
 from shared import ares, rbf  # noqa: E402
-from shared.control.ik import Task, solve_ik  # noqa: E402
+from shared.control.ik import ClearanceResiduals, Task, solve_ik  # noqa: E402
 from shared.control.posture import Posture  # noqa: E402
 from shared.control.profiles import min_jerk  # noqa: E402
 from shared.primitive import Adverb, Exemplar, Precondition, Primitive  # noqa: E402
@@ -44,6 +44,8 @@ SPINE_TWIST = ("spine_16_z", "spine_20_z", "spine_24_z")  # the "little spine" e
 ARM_DOFS = ("clavicle_x", "clavicle_z", "shoulder_x", "shoulder_y", "shoulder_z", "elbow_y", "elbow_z",
             "wrist_x", "wrist_z")
 FINGER_CURL = 1.4  # rad: a closed fist (left fingers x-, right x+; see models/robots/generate_ares.py)
+CLEARANCE_M = 0.02  # keyframes keep the arms this far from the body and from each other
+ARM_PARTS = ("shoulder", "elbow", "wrist", "fingers")
 
 
 def side_dofs(side: str) -> list[str]:
@@ -78,7 +80,7 @@ class Technique:
 
 TECHNIQUES = (
     Technique("jab", "l", "l_fist", "lead-hand straight punch: the arm extends straight from the guard to the target",
-              depth=0.56, lateral=(0.05, 0.15, 0.25), heights=(1.36, 1.47, 1.58), straight_arm=True),
+              depth=0.56, lateral=(0.08, 0.16, 0.24), heights=(1.36, 1.47, 1.58), straight_arm=True),
     Technique("hook", "l", "l_fist", "lead hook: a horizontal arc with the elbow raised to fist height",
               depth=0.40, lateral=(-0.14, -0.04, 0.06), heights=(1.40, 1.50, 1.60),
               strike_tasks=(("l_elbow", (0.0, 0.0, -0.03), 0.05, (False, False, True)),),
@@ -90,12 +92,12 @@ TECHNIQUES = (
               via_offset=(-0.15, -0.05, -0.32),
               via_tasks=(("r_elbow", (-0.10, 0.0, 0.05), 0.05, (True, False, True)),)),
     Technique("elbow", "r", "r_elbow", "rear elbow strike: the bent arm swings horizontally, elbow first",
-              depth=0.22, lateral=(0.20, 0.12, 0.04), heights=(1.35, 1.43, 1.51),
-              strike_tasks=(("r_fist", (0.0, 0.28, 0.02), 0.05, (False, True, True)),),
-              via_offset=(-0.20, -0.20, 0.0),
-              via_tasks=(("r_fist", (0.15, 0.15, 0.02), 0.05, (True, True, True)),)),
+              depth=0.23, lateral=(0.30, 0.24, 0.18), heights=(1.35, 1.42, 1.49),
+              strike_tasks=(("r_fist", (-0.05, -0.20, 0.03), 0.05, (True, True, True)),),
+              via_offset=(-0.20, 0.20, 0.0),
+              via_tasks=(("r_fist", (0.15, -0.15, 0.02), 0.05, (True, True, True)),)),
     Technique("shield", "l", "l_forearm", "lead-arm shield: the forearm is raised to cover the head or the body",
-              depth=0.30, lateral=(-0.05, 0.08, 0.21), heights=(1.25, 1.42, 1.59),
+              depth=0.30, lateral=(0.03, 0.11, 0.19), heights=(1.30, 1.44, 1.58),
               strike_tasks=(("l_fist", (0.0, 0.0, 0.17), 0.05, (True, True, True)),)),
 )
 
@@ -111,7 +113,14 @@ def dof_index(robot, names) -> np.ndarray:
     return np.array([robot.dof_index(n) for n in names], dtype=np.intp)
 
 
-def solve_guard(robot) -> np.ndarray:
+def arm_clearance(robot) -> ClearanceResiduals:
+    """Soft keep-out for every arm geom against whatever the model lets it collide with."""
+    bodies = {robot.model.body(f"{s}_{p}").id for s in "lr" for p in ARM_PARTS}
+    geoms = [g for g in range(robot.model.ngeom) if robot.model.geom_bodyid[g] in bodies]
+    return ClearanceResiduals(robot, geoms, margin_m=CLEARANCE_M, weight=10.0)
+
+
+def solve_guard(robot, clearance=None) -> np.ndarray:
     q = np.zeros(len(robot.dof_names))
     q[robot.dof_index("l_fingers_x")] = -FINGER_CURL
     q[robot.dof_index("r_fingers_x")] = FINGER_CURL
@@ -122,7 +131,8 @@ def solve_guard(robot) -> np.ndarray:
         q[robot.dof_index(f"{side}_shoulder_x")] = -sign * 1.0
     index = dof_index(robot, side_dofs("l") + side_dofs("r"))
     tasks = [Task(site, np.array(p), 1.0 if "fist" in site else 0.3) for site, p in GUARD_GOALS.items()]
-    result = solve_ik(robot, q, index, tasks, q_ref=q, regularization=1e-3, limits=robot.limits, iterations=300)
+    result = solve_ik(robot, q, index, tasks, q_ref=q, regularization=1e-3, limits=robot.limits, iterations=300,
+                      extra=clearance)
     return result.q
 
 
@@ -137,7 +147,7 @@ def _offset(tech: Technique, offset) -> np.ndarray:
 
 
 def keyframe(robot, tech: Technique, guard: np.ndarray, index: np.ndarray, effector_goal: np.ndarray,
-             extra_tasks, straight: bool) -> tuple[np.ndarray, float]:
+             extra_tasks, straight: bool, clearance=None) -> tuple[np.ndarray, float]:
     tasks = [Task(tech.effector, effector_goal, 1.0)]
     for site, off, weight, axes in extra_tasks:
         tasks.append(Task(site, effector_goal + _offset(tech, off), weight, tuple(axes)))
@@ -148,7 +158,7 @@ def keyframe(robot, tech: Technique, guard: np.ndarray, index: np.ndarray, effec
         ref[index[k]] = 0.0
         weights[k] = 30.0
     result = solve_ik(robot, guard, index, tasks, q_ref=ref, ref_weights=weights, regularization=2e-5,
-                      limits=robot.limits, iterations=300, tol_m=1e-6)
+                      limits=robot.limits, iterations=300, tol_m=1e-6, extra=clearance)
     return result.q, result.error_m
 
 
@@ -161,23 +171,29 @@ def path(q0: np.ndarray, q1: np.ndarray, q_via: np.ndarray | None, tau: np.ndarr
     return (1 - s) ** 2 * q0 + 2 * s * (1 - s) * c + s**2 * q1
 
 
+def min_clearance(clearance: ClearanceResiduals, full: np.ndarray) -> float:
+    """Smallest arm distance to the body/other arm along a path (negative = penetration), up to the margin."""
+    gaps = [min((c[2] for c in clearance.contacts(q)), default=clearance.margin) for q in full[::4]]
+    return float(min(gaps))
+
+
 def effector_path_length(robot, site: str, full: np.ndarray) -> float:
     pts = np.array([robot.site_position(site, q) for q in full[::5]])
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
 
 # ------------------------------------------------------------------------------ authoring
-def author_primitive(robot, tech: Technique, guard: np.ndarray, log=print) -> Primitive:
+def author_primitive(robot, tech: Technique, guard: np.ndarray, log=print, clearance=None) -> Primitive:
     names = side_dofs(tech.side) + list(SPINE_TWIST)
     index = dof_index(robot, names)
     tau = np.linspace(0.0, 1.0, SAMPLES)
     exemplars = []
     for target in grid(tech):
-        q_end, err_end = keyframe(robot, tech, guard, index, target, tech.strike_tasks, tech.straight_arm)
+        q_end, err_end = keyframe(robot, tech, guard, index, target, tech.strike_tasks, tech.straight_arm, clearance)
         q_via = None
         if tech.via_offset is not None:
             q_via, _ = keyframe(robot, tech, guard, index, target + _offset(tech, tech.via_offset),
-                                tech.via_tasks, False)
+                                tech.via_tasks, False, clearance)
         full = path(guard, q_end, q_via, tau)
         # Duration from the distance the effector travels: 0.3 s for a short jab, up to 0.8 s.
         length = effector_path_length(robot, tech.effector, full)
@@ -188,9 +204,11 @@ def author_primitive(robot, tech: Technique, guard: np.ndarray, log=print) -> Pr
         q_fit_end = guard.copy()
         q_fit_end[index] = rbf.evaluate(coeffs, np.array([1.0]))[0]
         reach = float(np.linalg.norm(robot.site_position(tech.effector, q_fit_end) - target))
+        gap = min_clearance(clearance, full) if clearance is not None else float("nan")
         log(f"{tech.name:8s} target {np.round(target, 3).tolist()}: duration {duration:.3f} s, "
             f"RBF fit MSE {np.mean(fit ** 2):.2e} rad², max {np.abs(fit).max():.2e} rad; "
-            f"IK error {100 * err_end:.2f} cm, fitted end error {100 * reach:.2f} cm")
+            f"IK error {100 * err_end:.2f} cm, fitted end error {100 * reach:.2f} cm, "
+            f"min clearance {100 * gap:.1f} cm")
         exemplars.append(Exemplar(adverbs=[round(float(v), 6) for v in target], duration_s=duration,
                                   coefficients=np.round(coeffs, 9).tolist(),
                                   source=f"models/primitives/author.py: IK keyframes, min-jerk path, {SAMPLES} samples"))
@@ -216,17 +234,21 @@ def guard_posture(robot, guard: np.ndarray) -> Posture:
                    source="models/primitives/author.py: IK for the fist and elbow goals GUARD_GOALS")
 
 
-def build(log=print) -> dict[str, str]:
-    """File name → text of every generated file."""
+def build(log=print, only: tuple[str, ...] | None = None) -> dict[str, str]:
+    """File name → text of every generated file (the guard and, with ``only``, just those primitives)."""
     from shared.robot import Robot
 
     robot = Robot.load()
-    guard = solve_guard(robot)
+    clearance = arm_clearance(robot)
+    guard = solve_guard(robot, clearance)
+    log(f"guard    min clearance {100 * min_clearance(clearance, guard[None, :]):.1f} cm")
     for site, goal in GUARD_GOALS.items():
         log(f"guard    {site:8s} error {100 * np.linalg.norm(robot.site_position(site, guard) - goal):.2f} cm")
     files = {"guard.json": guard_posture(robot, guard).to_json()}
     for tech in TECHNIQUES:
-        files[f"{tech.name}.json"] = author_primitive(robot, tech, guard, log).to_json()
+        if only is not None and tech.name not in only:
+            continue
+        files[f"{tech.name}.json"] = author_primitive(robot, tech, guard, log, clearance).to_json()
     return files
 
 

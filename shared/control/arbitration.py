@@ -47,11 +47,12 @@ class MotorController:
                 raise ValueError(f"{module}: DOF index out of range")
         self._offers.append(Offer(module, int(priority), positions, index))
 
-    def resolve(self) -> tuple[np.ndarray | None, dict[str, int]]:
+    def resolve(self, commit: bool = True) -> tuple[np.ndarray | None, dict[str, int]]:
         """Merge this tick's offers (then forget them). Returns (full vector or None, DOFs won per module).
 
         DOFs nobody commands this tick keep the previous tick's value; before any full offer,
-        None is returned (nothing safe to send yet).
+        None is returned (nothing safe to send yet). ``commit=False`` merges without remembering
+        the result (used to look at neighbouring instants for feedforward).
         """
         offers, self._offers = sorted(self._offers, key=lambda o: o.priority), []
         if not offers and self.last is None:
@@ -67,6 +68,7 @@ class MotorController:
                 owner[o.index] = i
         if q is None:
             return None, {}
-        self.last = q
+        if commit:
+            self.last = q
         won = {o.module: int(np.count_nonzero(owner == i)) for i, o in enumerate(offers)}
         return q.copy(), won

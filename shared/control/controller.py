@@ -17,7 +17,7 @@ Usage::
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +30,7 @@ from shared.control.primitive_module import PrimitiveModule
 from shared.messages import ControllerEvent, PerformReply
 
 DEFENSIVE_PRIORITY = 0
+FEEDFORWARD_STEP_S = 0.002
 CLOCK_BACK_TOLERANCE_S = 1e-6
 
 
@@ -50,7 +51,11 @@ class SubmitOutput:
 
 class Controller:
     def __init__(self, modules: Mapping[str, PrimitiveModule], defensive: DefensivePosture, n_dofs: int, *,
-                 posture_name: str = "guard", max_queue: int = 8) -> None:
+                 posture_name: str = "guard", max_queue: int = 8, limits: np.ndarray | None = None,
+                 feedforward: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
+        """``limits`` (n, 2): every command is clipped into them. ``feedforward(q, q̇, q̈) -> u``
+        (e.g. :class:`~shared.control.feedforward.InverseDynamicsFeedforward`) turns the planned
+        motion into servo targets that track it (see :meth:`_feedforward`)."""
         self.director = Director(modules, max_queue=max_queue)
         self.defensive = defensive
         self.posture_name = posture_name
@@ -59,6 +64,10 @@ class Controller:
         self.active: Movement | None = None
         self.last_stamp: float | None = None
         self.last_measured: np.ndarray | None = None
+        self.limits = None if limits is None else np.asarray(limits, dtype=np.float64)
+        if self.limits is not None and self.limits.shape != (n_dofs, 2):
+            raise ValueError(f"limits must have shape ({n_dofs}, 2), got {self.limits.shape}")
+        self.feedforward = feedforward
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ requests
@@ -150,13 +159,34 @@ class Controller:
         return self._movement_event("started", self.active, stamp)
 
     def _merge(self, stamp: float, finishing: Movement | None = None) -> np.ndarray | None:
-        self.motor.offer("defensive_posture", DEFENSIVE_PRIORITY, self.defensive.command(stamp))
+        command = self._nominal(stamp, finishing, commit=True)
+        if command is None:
+            return None
+        if self.feedforward is not None:
+            command = self._feedforward(stamp, finishing, command)
+        if self.limits is not None:
+            command = np.clip(command, self.limits[:, 0], self.limits[:, 1])
+        return command
+
+    def _nominal(self, t: float, finishing: Movement | None, commit: bool) -> np.ndarray | None:
+        """The motor controller's arbitration of every module's command at sim time t."""
+        self.motor.offer("defensive_posture", DEFENSIVE_PRIORITY, self.defensive.command(t))
         for mv in (finishing, self.active):
             if mv is not None:  # a finishing movement sends its final pose on its last tick
                 module = self.director.modules[mv.primitive]
-                self.motor.offer(mv.primitive, module.priority, mv.positions(stamp), mv.index)
-        command, _ = self.motor.resolve()
+                self.motor.offer(mv.primitive, module.priority, mv.positions(t), mv.index)
+        command, _ = self.motor.resolve(commit=commit)
         return command
+
+    def _feedforward(self, t: float, finishing: Movement | None, q: np.ndarray) -> np.ndarray:
+        """Servo targets that track the plan: derivatives of the arbitrated command by central
+        differences (h = 2 ms; plans are smooth min-jerk curves), then ``self.feedforward``."""
+        h = FEEDFORWARD_STEP_S
+        q_minus = self._nominal(t - h, finishing, commit=False)
+        q_plus = self._nominal(t + h, finishing, commit=False)
+        velocity = (q_plus - q_minus) / (2 * h)
+        acceleration = (q_plus - 2 * q + q_minus) / (h * h)
+        return self.feedforward(q, velocity, acceleration)
 
     def _event(self, kind: str, p: Pending, sim_time: float | None = None, detail: str = "") -> ControllerEvent:
         return ControllerEvent(kind=kind, id=p.id, primitive=p.module.name,

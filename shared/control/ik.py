@@ -13,7 +13,7 @@ Usage::
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -26,6 +26,9 @@ class Kinematics(Protocol):
     def site_position(self, site: str, q: np.ndarray) -> np.ndarray: ...
 
     def site_jacobian(self, site: str, q: np.ndarray) -> np.ndarray: ...
+
+
+ExtraResiduals = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -50,8 +53,12 @@ def solve_ik(kin: Kinematics, q0: np.ndarray, index: Sequence[int] | np.ndarray,
              q_ref: np.ndarray | None = None, regularization: float = 1e-3,
              ref_weights: np.ndarray | None = None, limits: np.ndarray | None = None,
              iterations: int = 60, tol_m: float = 1e-5, damping: float = 1e-4,
-             max_step_rad: float = 0.3) -> IKResult:
-    """Solve IK for ``tasks`` moving only the DOFs ``index``; see the module docstring."""
+             max_step_rad: float = 0.3, extra: ExtraResiduals | None = None) -> IKResult:
+    """Solve IK for ``tasks`` moving only the DOFs ``index``; see the module docstring.
+
+    ``extra(q) -> (r, J)`` adds weighted residual rows (m,) with Jacobians (m, n_dofs), e.g. the
+    clearance between the arms and the body (see :class:`ClearanceResiduals`).
+    """
     q = np.array(q0, dtype=np.float64)
     index = np.asarray(index, dtype=np.intp)
     if not tasks:
@@ -77,6 +84,11 @@ def solve_ik(kin: Kinematics, q0: np.ndarray, index: Sequence[int] | np.ndarray,
             sw = np.sqrt(task.weight)
             rows.append(sw * r[axes])
             jacs.append(sw * np.asarray(kin.site_jacobian(task.site, qv))[axes][:, index])
+        if extra is not None:
+            r_x, j_x = extra(qv)
+            if r_x.size:
+                rows.append(r_x)
+                jacs.append(j_x[:, index])
         return np.concatenate(rows), np.vstack(jacs), errs
 
     it = 0
@@ -112,3 +124,55 @@ def solve_ik(kin: Kinematics, q0: np.ndarray, index: Sequence[int] | np.ndarray,
         if biggest < 1e-7 or (errs[0] < tol_m and biggest < 1e-4):
             break
     return IKResult(q=q, error_m=errs[0], errors_m=errs, iterations=it)
+
+
+class ClearanceResiduals:
+    """Soft clearance between chosen geoms (e.g. the arms) and everything they may collide with.
+
+    Uses MuJoCo's own collision detection with a margin on the chosen geoms: every contact closer
+    than ``margin_m`` gives one residual ``weight·(margin − dist)`` whose Jacobian is the contact
+    normal times the relative Jacobian of the two contact points, so IK pushes limbs out of (and
+    keeps them a little away from) the body. Works on its own MjData; needs ``robot.model``,
+    ``robot.qpos_index`` and ``robot.qvel_index`` (shared.robot.Robot has them).
+    """
+
+    def __init__(self, robot, geoms: Sequence[int], margin_m: float = 0.02, weight: float = 10.0) -> None:
+        import mujoco
+
+        self._mj = mujoco
+        self.model = robot.model
+        self.data = mujoco.MjData(self.model)
+        self.qpos_index, self.qvel_index = robot.qpos_index, robot.qvel_index
+        self.geoms = np.asarray(geoms, dtype=np.intp)
+        self.margin = float(margin_m)
+        self.weight = float(weight)
+        self._saved = self.model.geom_margin.copy()
+        self._jp1 = np.zeros((3, self.model.nv))
+        self._jp2 = np.zeros((3, self.model.nv))
+
+    def contacts(self, q: np.ndarray) -> list[tuple[int, int, float, np.ndarray, np.ndarray]]:
+        """(geom1, geom2, distance, position, normal) of every pair closer than the margin."""
+        m, d = self.model, self.data
+        d.qpos[self.qpos_index] = q
+        m.geom_margin[self.geoms] = self.margin
+        try:
+            self._mj.mj_fwdPosition(m, d)
+        finally:
+            m.geom_margin[:] = self._saved
+        return [(int(c.geom1), int(c.geom2), float(c.dist), c.pos.copy(), c.frame[:3].copy())
+                for c in d.contact[: d.ncon] if c.dist < self.margin]
+
+    def __call__(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m, d = self.model, self.data
+        rows, jacs = [], []
+        for g1, g2, dist, pos, normal in self.contacts(q):
+            p1, p2 = pos - 0.5 * dist * normal, pos + 0.5 * dist * normal
+            self._mj.mj_jac(m, d, self._jp1, None, p1, m.geom_bodyid[g1])
+            self._mj.mj_jac(m, d, self._jp2, None, p2, m.geom_bodyid[g2])
+            # the normal points from geom1 to geom2: dist grows as p2 - p1 grows along it
+            jd = normal @ (self._jp2 - self._jp1)
+            rows.append(self.weight * (self.margin - dist))
+            jacs.append(self.weight * jd[self.qvel_index])
+        if not rows:
+            return np.zeros(0), np.zeros((0, len(self.qpos_index)))
+        return np.array(rows), np.vstack(jacs)

@@ -54,16 +54,17 @@ def make_controller(robot, guard, primitives, max_queue=4, lookahead_s=0.0) -> C
 
 # ----------------------------------------------------------------------------- primitive files
 def test_primitive_files_are_what_the_script_makes(robot):
-    """Regenerate in memory: every file matches the committed one (numbers to 1e-7 rad)."""
+    """Regenerate in memory (the guard and the jab, to keep the suite fast; ``author.py --check``
+    does all five): they match the committed files (numbers to 1e-7 rad)."""
     sys.path.insert(0, str(PRIMS))
     try:
         import author
     finally:
         sys.path.remove(str(PRIMS))
     lines: list[str] = []
-    files = author.build(log=lines.append)
-    assert set(files) == {"guard.json", *(f"{n}.json" for n in NAMES)}
-    assert sum("RBF fit MSE" in line for line in lines) == 45  # 9 exemplars × 5, each fit error printed
+    files = author.build(log=lines.append, only=("jab",))
+    assert set(files) == {"guard.json", "jab.json"}
+    assert sum("RBF fit MSE" in line for line in lines) == 9  # each exemplar's fit error is printed
     for name, text in files.items():
         new, old = json.loads(text), json.loads((PRIMS / name).read_text())
         assert _close(new, old), f"{name} differs from what models/primitives/author.py generates"
@@ -94,7 +95,8 @@ def test_primitive_exemplars(name, primitives, guard, robot):
         assert np.max(np.abs(start - q_guard[idx])) < 1e-5  # starts from the guard
         q = q_guard.copy()
         q[idx] = p.exemplar_trajectory(i, np.array([1.0]))[0]
-        assert np.linalg.norm(robot.site_position(p.effector, q) - np.array(ex.adverbs)) < 0.015
+        # keyframe IK trades a little reach for 2 cm of clearance from the body (see author.py)
+        assert np.linalg.norm(robot.site_position(p.effector, q) - np.array(ex.adverbs)) < 0.02
         assert robot.within_limits(q, tol=1e-6).all()
     # precondition = the guard posture file
     assert p.precondition.posture == "guard"
