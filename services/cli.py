@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("services.simulator.main:main", "run the Ares MuJoCo simulator (joint_commands in, joint_states out)"),
     "record": ("services.recorder.main:main", "record the bus into MCAP and Rerun (.rrd / live viewer)"),
     "recover": ("services.recover.main:main", "rewrite an unfinished MCAP file (writer killed) into a valid one"),
+    "replay": ("services.replayer.main:main", "replay a mocap file (BVH, ASF/AMC) as Ares joint states on mocap/{stream}/joint_states"),
 }
 
 

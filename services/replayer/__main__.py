@@ -1,0 +1,5 @@
+import sys
+
+from services.replayer.main import main
+
+sys.exit(main())

@@ -1,0 +1,72 @@
+"""``ares replay`` over real Zenoh (multi-process): every frame, in order, at the file's rate."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared import ares, keys
+from shared.codec import decode_joint_state
+from shared.mocap import read_motion
+from shared.mocap.retarget import Retargeter
+from tests.conftest import wait_for
+
+MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
+CLIP = MOCAP / "cmu" / "asfamc" / "02_05.amc"  # 120 fps
+
+
+@pytest.mark.slow
+def test_replay_delivers_every_frame_in_order_at_the_file_rate(bus, router, spawn):
+    received: list[tuple[float, object]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        state = decode_joint_state(sample.payload.to_bytes())
+        with lock:
+            received.append((time.monotonic(), state))
+
+    sub = bus.declare_subscriber(keys.mocap_joint_states("punch"), on_sample)
+    rate = 1.5
+    proc = spawn("-m", "services.replayer", str(CLIP), "--connect", router, "--stream", "punch",
+                 "--start", "101", "--end", "400", "--rate", str(rate), "--stats-period-s", "0")
+    assert wait_for(lambda: not proc.alive(), timeout=40), "replayer did not finish"
+    assert proc.terminate() == 0, proc.output()
+    sub.undeclare()
+
+    frames = [s.frame for _, s in received]
+    assert frames == list(range(101, 401)), (len(frames), frames[:5], frames[-5:])
+    assert [s.seq for _, s in received] == list(range(300))
+    first = received[0][1]
+    assert first.names == ares.DOF_NAMES and first.source == "02_05.amc" and first.stream == "punch"
+    assert first.stamp == pytest.approx(0.0) and received[-1][1].stamp == pytest.approx(299 / 120)
+    # arrival rate: 300 frames at 120 fps x 1.5 = 180 Hz, within ±5 %
+    span = received[-1][0] - received[0][0]
+    assert 299 / span == pytest.approx(120 * rate, rel=0.05)
+    # the positions are the retargeted clip's
+    expected = Retargeter()(read_motion(CLIP).frames(100, 400), quality=False).q
+    got = np.stack([s.positions for _, s in received])
+    assert np.abs(got - expected).max() < 1e-12
+
+
+@pytest.mark.slow
+def test_replay_stops_cleanly_on_sigterm_while_looping(router, spawn):
+    proc = spawn("-m", "services.replayer", str(MOCAP / "other" / "Boxing_Toes.bvh"), "--connect", router,
+                 "--loop", "--start", "0", "--end", "99", "--wait-subscriber-s", "0")
+    time.sleep(4.0)
+    assert proc.alive()
+    assert proc.terminate() == 0
+
+
+def test_replay_rejects_a_corrupt_file_with_file_and_line(tmp_path, spawn):
+    bad = tmp_path / "cut.bvh"
+    text = (MOCAP / "other" / "Boxing_Toes.bvh").read_text()
+    bad.write_text(text.replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation", 1))
+    proc = spawn("-m", "services.replayer", str(bad), "--connect", "tcp/127.0.0.1:1")
+    assert wait_for(lambda: not proc.alive(), timeout=20)
+    assert proc.proc.returncode == 2
+    out = proc.output()
+    assert f"{bad}:" in out and "expected" in out.lower() or "unknown" in out.lower(), out
