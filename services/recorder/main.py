@@ -32,6 +32,7 @@ POLL_BATCH = 4096
 DELETE = zenoh.SampleKind.DELETE
 PUT = zenoh.SampleKind.PUT
 IDLE_WAIT_S = 0.002
+MCAP_BEHIND = 2000  # messages waiting for the MCAP writer beyond which Rerun pauses
 
 
 def versions() -> dict[str, str]:
@@ -117,6 +118,9 @@ class Recorder(Service):
             from shared.recording.rerun_log import RerunThread  # rerun loads only when asked for
 
             self.rerun = RerunThread.from_config(cfg, self.started_wall, self.log)
+            if self.writer is not None:
+                writer_queue = self.writer.queue
+                self.rerun.behind = lambda: len(writer_queue) > MCAP_BEHIND
             self.rerun.start()
         self._warn_overlaps(cfg.keys)
         for key in cfg.keys:
@@ -234,7 +238,11 @@ class Recorder(Service):
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(RecorderConfig, argv, prog="ares record")
     rec = Recorder(cfg)
-    code = rec.run()
+    try:
+        code = rec.run()
+    except OSError as exc:  # e.g. the output directory cannot be created or written
+        rec.log.error("cannot record: %s", exc)
+        return 1
     if rec.writer is not None and rec.writer.error is not None:
         return 1
     return code

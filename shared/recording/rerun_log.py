@@ -24,7 +24,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -291,6 +291,9 @@ class RerunThread(threading.Thread):
         self.dropped = 0
         self._stopping = threading.Event()
         self.errors = 0
+        #: Returns True while the MCAP writer is behind; Rerun then waits (its queue fills and
+        #: drops) so the GIL goes to the file that must not lose anything.
+        self.behind: Callable[[], bool] = lambda: False
 
     @classmethod
     def from_config(cls, cfg, started_wall: float, service_log: logging.Logger) -> RerunThread:
@@ -325,6 +328,8 @@ class RerunThread(threading.Thread):
 
     def run(self) -> None:
         while not (self._stopping.is_set() and self.queue.empty()):
+            while self.behind() and not self._stopping.is_set():
+                time.sleep(0.002)
             try:
                 item, log_ns = self.queue.get(timeout=0.02)
             except queue.Empty:

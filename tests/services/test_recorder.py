@@ -170,8 +170,8 @@ def test_sigkill_then_recover_loses_at_most_one_chunk(router, bus, spawn, tmp_pa
     for i in range(n):
         pub.put(frame(i, inline=i == 0))
         time.sleep(0.0005)
-    assert wait_for(lambda: stats.get("received") >= n, 20), stats.counters
-    time.sleep(0.2)  # let the writer thread append what it was handed
+    # everything handed to the writer (in the open chunk or on disk), so only the open chunk is at stake
+    assert wait_for(lambda: stats.get("written") >= n, 30), stats.counters
     os.kill(rec.proc.pid, signal.SIGKILL)
     rec.proc.wait(10)
 
