@@ -15,6 +15,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("services.demo.main:main", "run the end-to-end demo"),
     "router": ("services.router.main:main", "run a Zenoh router on loopback (what the demo connects through)"),
     "bench": ("services.bench:main", "run the benchmarks and print their JSON figures"),
+    "classify": ("services.classifier.main:main", "run the online classifier of one primitive over every joint stream"),
+    "watch": ("services.watch.main:main", "live table of recognition results (one row per stream x primitive)"),
     "controller": ("services.controller.main:main", "run the behavior-based controller (performs primitives on command)"),
     "perform": ("services.perform.main:main", "ask the controller to perform a primitive; print the reply (and --wait for the end)"),
     "sim": ("services.simulator.main:main", "run the Ares MuJoCo simulator (joint_commands in, joint_states out)"),

@@ -1,0 +1,5 @@
+import sys
+
+from services.classifier.main import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from services.watch.main import main
+
+sys.exit(main())

@@ -1,0 +1,384 @@
+"""Per-stream state for consumers of joint streams: batch decoding, layout mapping, stream tracking.
+
+A classifier receives frames of many streams interleaved. Per-frame Python is what limits its
+rate, so frames are handled in *blocks*: consecutive payloads of one stream with the same byte
+layout are decoded together with numpy (one ``frombuffer`` for the whole block, one column
+gather of the DOFs a consumer needs), and a block is checked as a whole for non-finite values,
+time going backwards and sequence gaps. Payloads that do not fit the fast path (names inline,
+mixed layouts) fall back to :func:`shared.codec.decode_joint_state`, frame by frame, so both
+paths accept and reject exactly the same frames.
+
+Usage::
+
+    mapper = LayoutMapper(primitive.dofs)
+    block = decode_block(payloads, mapper)         # payloads: list[bytes] of ONE stream, in order
+    for bad in block.bad: report(bad.code, bad.detail)
+    block.positions   # (T, j) radians, columns in primitive.dofs order
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared import codec
+from shared.codec import (FLAG_GAINS, FLAG_NAMES, FLAG_VELOCITIES, KIND_STATE, LAYOUTS, MAGIC, VERSION,
+                          CodecError, LayoutRegistry, NonFiniteError, UnknownLayoutError)
+
+# The codec's fixed header; reused (not redefined) so the fast path can never drift from it.
+_HEADER: struct.Struct = codec._HEADER  # noqa: SLF001
+_HDR = _HEADER.size
+# Byte ranges of the header that must be identical for frames to share one decode: magic,
+# version, kind, flags, count (0:8) and layout id (24:32). seq, stamp and frame vary.
+_CONST_HEADER_COLS = np.r_[0:8, 24:32]
+
+
+@dataclass(frozen=True, slots=True)
+class BadFrames:
+    """Frames rejected from a block: why, and how many in a row."""
+
+    code: str  # decode | wrong_width | unknown_layout | missing_joints | nan
+    detail: str
+    count: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class LayoutPlan:
+    """How to pull a consumer's DOFs out of frames of one layout."""
+
+    layout: int
+    names: tuple[str, ...]
+    index: np.ndarray | None  # (j,) columns of the consumer's DOFs, None when some are missing
+    missing: tuple[str, ...] = ()
+
+
+class LayoutMapper:
+    """Maps a frame layout (joint-name list) to the columns of a fixed DOF list, once per layout id.
+
+    Memory is bounded: at most ``max_layouts`` plans are kept (least recently used dropped).
+    """
+
+    def __init__(self, dofs: Sequence[str], registry: LayoutRegistry = LAYOUTS, max_layouts: int = 256) -> None:
+        self.dofs = tuple(dofs)
+        self.registry = registry
+        self.max_layouts = max_layouts
+        self._plans: OrderedDict[int, LayoutPlan] = OrderedDict()
+
+    def plan(self, lid: int) -> LayoutPlan:
+        """The plan for a layout id; raises UnknownLayoutError if its names were never announced."""
+        plan = self._plans.get(lid)
+        if plan is not None:
+            self._plans.move_to_end(lid)
+            return plan
+        names = self.registry.names(lid)
+        where = {name: i for i, name in enumerate(names)}
+        missing = tuple(d for d in self.dofs if d not in where)
+        index = None if missing else np.array([where[d] for d in self.dofs], dtype=np.intp)
+        plan = LayoutPlan(lid, names, index, missing)
+        self._plans[lid] = plan
+        if len(self._plans) > self.max_layouts:
+            self._plans.popitem(last=False)
+        return plan
+
+    def __len__(self) -> int:
+        return len(self._plans)
+
+
+@dataclass(slots=True)
+class Block:
+    """The good frames of one stream's payloads, in arrival order, plus what was rejected."""
+
+    seq: np.ndarray  # (T,) int64
+    stamp: np.ndarray  # (T,) float64, seconds
+    positions: np.ndarray  # (T, j) float64 radians, consumer's DOF order
+    bad: list[BadFrames] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.seq.shape[0])
+
+
+def _frame_offsets(payload: bytes) -> tuple[int, int, int, int, int]:
+    """(layout id, flags, joint count, positions offset, expected size) of one payload; raises CodecError."""
+    size = len(payload)
+    if size < _HDR + 3:
+        raise CodecError(f"payload of {size} bytes is shorter than a joint frame header ({_HDR + 3} bytes)")
+    magic, version, kind, flags, n, _seq, _stamp, lid, _frame = _HEADER.unpack_from(payload, 0)
+    if magic != MAGIC:
+        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
+    if version != VERSION:
+        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
+    if kind != KIND_STATE:
+        raise CodecError(f"joint frame kind {kind} is not a joint state")
+    off = _HDR + 1 + payload[_HDR]
+    if off + 2 > size:
+        raise CodecError("truncated joint frame header (stream name)")
+    off += 2 + int.from_bytes(payload[off:off + 2], "little")
+    if flags & FLAG_NAMES:
+        if off + 4 > size:
+            raise CodecError("truncated joint frame header (names)")
+        off += 4 + int.from_bytes(payload[off:off + 4], "little")
+    extra = 2 if flags & (FLAG_VELOCITIES | FLAG_GAINS) else 1
+    return lid, flags, n, off, off + 8 * n * extra
+
+
+class _WidthError(CodecError):
+    pass
+
+
+def _decode_one(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.ndarray]:
+    """Slow path: one frame through the codec; raises CodecError subclasses (see decode_block)."""
+    _lid, _flags, n, _off, need = _frame_offsets(payload)
+    if len(payload) != need:
+        raise _WidthError(f"frame says {n} joints, which needs {need} bytes, but it has {len(payload)}")
+    js = codec.decode_joint_state(payload, mapper.registry)
+    if not np.isfinite(js.stamp):
+        raise NonFiniteError(f"non-finite time stamp {js.stamp}")
+    plan = mapper.plan(js.layout)
+    if plan.index is None:
+        raise _MissingJoints(plan)
+    return js.seq, js.stamp, js.positions[plan.index]
+
+
+class _MissingJoints(CodecError):
+    def __init__(self, plan: LayoutPlan) -> None:
+        shown = ", ".join(plan.missing[:6]) + (" …" if len(plan.missing) > 6 else "")
+        super().__init__(f"layout {plan.layout:016x} ({len(plan.names)} joints) lacks {len(plan.missing)} "
+                         f"of this consumer's DOFs: {shown}")
+
+
+def error_code(exc: CodecError) -> str:
+    """The error code of a rejected frame: decode, wrong_width, unknown_layout, missing_joints or nan."""
+    if isinstance(exc, UnknownLayoutError):
+        return "unknown_layout"
+    if isinstance(exc, NonFiniteError):
+        return "nan"
+    if isinstance(exc, _WidthError):
+        return "wrong_width"
+    if isinstance(exc, _MissingJoints):
+        return "missing_joints"
+    return "decode"
+
+
+def decode_single(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.ndarray]:
+    """One frame -> (seq, stamp, (j,) positions); raises CodecError (code via :func:`error_code`).
+
+    The per-frame twin of :func:`decode_block`, for streams that deliver a frame at a time:
+    a few microseconds instead of the block path's fixed numpy overhead.
+    """
+    lid, flags, n, off, need = _frame_offsets(payload)
+    if flags & FLAG_NAMES or need != len(payload):
+        return _decode_one(payload, mapper)
+    plan = mapper.plan(lid)
+    if plan.index is None:
+        raise _MissingJoints(plan)
+    pos = np.frombuffer(payload, dtype="<f8", count=n, offset=off)
+    _m, _v, _k, _f, _n, seq, stamp, _l, _fr = _HEADER.unpack_from(payload, 0)
+    # one reduction instead of isfinite().all(): any NaN/inf makes the sum non-finite (|q| << 1e308)
+    if not (math.isfinite(pos.sum()) and math.isfinite(stamp)) or (
+            need > off + 8 * n and not math.isfinite(np.frombuffer(payload, "<f8", n, off + 8 * n).sum())):
+        return _decode_one(payload, mapper)  # the codec names the bad joints
+    return seq, stamp, pos[plan.index]
+
+
+def decode_block(payloads: Sequence[bytes], mapper: LayoutMapper) -> Block:
+    """Decode the payloads of ONE stream, in order, into the consumer's DOF columns.
+
+    Rejected frames (codes: ``decode``, ``wrong_width``, ``unknown_layout``, ``missing_joints``,
+    ``nan``) are left out of the result and listed in ``Block.bad``; the rest keep their order.
+    """
+    j = len(mapper.dofs)
+    seqs: list[np.ndarray] = []
+    stamps: list[np.ndarray] = []
+    rows: list[np.ndarray] = []
+    bad: list[BadFrames] = []
+
+    def reject(code: str, detail: str, count: int = 1) -> None:
+        if bad and bad[-1].code == code and bad[-1].detail == detail:
+            bad[-1] = BadFrames(code, detail, bad[-1].count + count)
+        else:
+            bad.append(BadFrames(code, detail, count))
+
+    def slow(run: Sequence[bytes]) -> None:
+        for p in run:
+            try:
+                s, t, q = _decode_one(p, mapper)
+            except CodecError as exc:
+                reject(error_code(exc), str(exc))
+                continue
+            seqs.append(np.array([s], dtype=np.int64))
+            stamps.append(np.array([t], dtype=np.float64))
+            rows.append(q[None, :])
+
+    i, total = 0, len(payloads)
+    while i < total:
+        # a run: consecutive payloads of the same length (the common case: the whole block)
+        size = len(payloads[i])
+        k = i + 1
+        while k < total and len(payloads[k]) == size:
+            k += 1
+        run = payloads[i:k]
+        i = k
+        try:
+            lid, flags, n, off, need = _frame_offsets(run[0])
+        except CodecError:
+            slow(run)
+            continue
+        if flags & FLAG_NAMES or need != size:
+            slow(run)  # names to register, or an error the codec words best
+            continue
+        mat = np.frombuffer(b"".join(run), dtype=np.uint8).reshape(len(run), size)
+        const = np.r_[_CONST_HEADER_COLS, _HDR:off]
+        if len(run) > 1 and not (mat[1:, const] == mat[0, const]).all():
+            slow(run)  # mixed layouts or stream names in one run
+            continue
+        try:
+            plan = mapper.plan(lid)
+        except UnknownLayoutError as exc:
+            reject("unknown_layout", str(exc), len(run))
+            continue
+        if plan.index is None:
+            reject("missing_joints", str(_MissingJoints(plan)), len(run))
+            continue
+        pos_all = np.ascontiguousarray(mat[:, off:off + 8 * n]).view("<f8")
+        seq = np.ascontiguousarray(mat[:, 8:16]).view("<i8").ravel()
+        stamp = np.ascontiguousarray(mat[:, 16:24]).view("<f8").ravel()
+        finite = np.isfinite(pos_all).all(axis=1) & np.isfinite(stamp)
+        if flags & (FLAG_VELOCITIES | FLAG_GAINS):
+            finite &= np.isfinite(np.ascontiguousarray(mat[:, off + 8 * n:off + 16 * n]).view("<f8")).all(axis=1)
+        if not finite.all():
+            nbad = int((~finite).sum())
+            first = int(np.flatnonzero(~finite)[0])
+            cols = np.flatnonzero(~np.isfinite(pos_all[first]))[:5]
+            what = [plan.names[c] for c in cols] or ["time stamp or velocities"]
+            reject("nan", f"non-finite values in {nbad} frame(s), e.g. seq {int(seq[first])}: {what}", nbad)
+            seq, stamp, pos_all = seq[finite], stamp[finite], pos_all[finite]
+        seqs.append(seq)
+        stamps.append(stamp)
+        rows.append(pos_all[:, plan.index])
+
+    if not rows:
+        return Block(np.empty(0, np.int64), np.empty(0), np.empty((0, j)), bad)
+    if len(rows) == 1:
+        return Block(seqs[0], stamps[0], rows[0], bad)
+    return Block(np.concatenate(seqs), np.concatenate(stamps), np.concatenate(rows), bad)
+
+
+# ------------------------------------------------------------------------------- stream tracking
+@dataclass(slots=True)
+class StreamState:
+    """What a consumer remembers about one stream between blocks (bounded: the classifier's window)."""
+
+    source: str
+    stream: str
+    recognizer: object = None  # the classifier's per-stream state (shared.recognition.StreamState)
+    frames: int = 0  # frames classified since the last reset
+    last_seq: int | None = None
+    last_stamp: float = -np.inf
+    decision: bool = False
+    last_seen: float = 0.0  # monotonic seconds
+    dropped: int = 0  # frames missing from the sequence numbers
+    resets: int = 0
+    extra: dict = field(default_factory=dict)  # the service's per-stream handles (publishers, encoders)
+
+
+@dataclass(slots=True)
+class Segment:
+    """A run of frames with time running forwards; ``reset`` means state was cleared before it."""
+
+    start: int
+    stop: int
+    reset: bool
+
+
+def advance(state: StreamState, seq: int, stamp: float) -> tuple[int, bool]:
+    """One frame's bookkeeping, the scalar twin of :func:`split_segments`: (missing frames, went backwards)."""
+    if stamp < state.last_stamp:
+        return 0, True
+    last = state.last_seq
+    missing = seq - last - 1 if last is not None and seq > last + 1 else 0
+    return missing, False
+
+
+def split_segments(state: StreamState, seq: np.ndarray, stamp: np.ndarray) -> tuple[list[Segment], int]:
+    """Split a block where time goes backwards and count frames missing by sequence number.
+
+    Returns the segments and the number of missing frames (gaps ``seq[i] - seq[i-1] - 1 > 0``
+    within a segment, and against the previous block). A segment after a backwards step
+    restarts numbering: no gap is counted across it.
+    """
+    T = len(seq)
+    if T == 0:
+        return [], 0
+    prev_stamp = np.concatenate(([state.last_stamp], stamp[:-1]))
+    back = np.flatnonzero(stamp < prev_stamp)
+    bounds = [0, *back.tolist(), T] if (back.size == 0 or back[0] != 0) else [*back.tolist(), T]
+    prev_seq = np.empty(T, dtype=np.int64)
+    prev_seq[1:] = seq[:-1]
+    prev_seq[0] = seq[0] - 1 if state.last_seq is None else state.last_seq
+    gaps = seq - prev_seq - 1
+    if back.size:
+        gaps[back] = 0
+    missing = int(gaps[gaps > 0].sum())
+    backs = set(back.tolist())
+    segments = [Segment(a, b, a in backs) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    return segments, missing
+
+
+class StreamTable:
+    """Per-stream states by key, bounded: at most ``max_streams``; idle streams expire."""
+
+    def __init__(self, max_streams: int = 1024, idle_timeout_s: float = 60.0) -> None:
+        self.max_streams = max_streams
+        self.idle_timeout_s = idle_timeout_s
+        self._states: dict[str, StreamState] = {}
+
+    def get(self, key: str) -> StreamState | None:
+        return self._states.get(key)
+
+    def add(self, key: str, state: StreamState) -> bool:
+        """Add a new stream; False when the table is full (the caller reports it)."""
+        if len(self._states) >= self.max_streams:
+            return False
+        self._states[key] = state
+        return True
+
+    def expire(self, now: float) -> list[str]:
+        """Forget streams idle for longer than the timeout; returns their keys."""
+        old = [k for k, s in self._states.items() if now - s.last_seen > self.idle_timeout_s]
+        for k in old:
+            del self._states[k]
+        return old
+
+    def __len__(self) -> int:
+        return len(self._states)
+
+    def values(self):
+        return self._states.values()
+
+
+class ResultEncoder:
+    """Cheap JSON for one stream's RecognitionResult / DecisionEvent (same bytes as the pydantic models).
+
+    pydantic's ``model_dump_json`` costs ~5 µs a message; at tens of thousands of results a
+    second that is most of a core, so the constant part is formatted once per stream.
+    """
+
+    def __init__(self, source: str, stream: str, primitive: str, n: int) -> None:
+        head = json.dumps({"source": source, "stream": stream, "primitive": primitive})[:-1]
+        self._result = head + ',"seq":%d,"stamp":%r,"probability":%r,"log_likelihood_ratio":%r,' \
+            '"decision":%s,"phase":%r,"n":' + str(int(n)) + ',"frames":%d}'
+        self._event = head + ',"seq":%d,"stamp":%r,"decision":%s,"probability":%r}'
+
+    def result(self, seq: int, stamp: float, probability: float, llr: float, decision: bool,
+               phase: float, frames: int) -> bytes:
+        return (self._result % (seq, stamp, probability, llr, "true" if decision else "false", phase,
+                                frames)).encode()
+
+    def event(self, seq: int, stamp: float, decision: bool, probability: float) -> bytes:
+        return (self._event % (seq, stamp, "true" if decision else "false", probability)).encode()
