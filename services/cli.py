@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("services.recorder.main:main", "record the bus into MCAP and Rerun (.rrd / live viewer)"),
     "recover": ("services.recover.main:main", "rewrite an unfinished MCAP file (writer killed) into a valid one"),
     "replay": ("services.replayer.main:main", "replay a mocap file (BVH, ASF/AMC) as Ares joint states on mocap/{stream}/joint_states"),
+    "fit": ("services.fit.main:main", "fit a primitive file from segments of human mocap files (e.g. the punch)"),
 }
 
 

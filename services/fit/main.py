@@ -1,0 +1,59 @@
+"""``ares fit``: build a primitive file from segments of human mocap files (``shared.mocap.segments``).
+
+Reads a segment file (mocap file + frame range per exemplar, adverbs given or taken from the
+effector's end position), retargets and encodes each segment, and writes the primitive JSON.
+Prints one JSON summary (exemplars, adverb ranges, RBF fit error) on stdout.
+
+Run: ``ares fit models/primitives/segments/punch.json [--mocap ../shared/mocap] [--output punch.primitive.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from shared import rbf
+from shared.ares import DOF_NAMES
+from shared.mocap import MocapFormatError
+from shared.mocap.retarget import Retargeter
+from shared.mocap.segments import SegmentFile, SegmentFileError, cut_segment, fit_primitive
+from shared.mocap.skeletons import SkeletonMapError
+
+DEFAULT_MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ares fit", description=__doc__.split("\n")[0])
+    parser.add_argument("segments", type=Path, help="segment file (JSON), e.g. models/primitives/segments/punch.json")
+    parser.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help=f"root of relative segment paths (default {DEFAULT_MOCAP})")
+    parser.add_argument("--output", type=Path, default=None,
+                        help="primitive file to write (default: <segments dir>/<name>.primitive.json)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level="WARNING")
+    try:
+        spec = SegmentFile.load(args.segments)
+        rt = Retargeter()
+        primitive = fit_primitive(spec, args.mocap, rt)
+    except (SegmentFileError, MocapFormatError, SkeletonMapError, FileNotFoundError) as exc:
+        print(f"ares fit: {exc}", file=sys.stderr)
+        return 2
+    out = args.output or args.segments.with_name(f"{spec.name}.primitive.json")
+    primitive.save(out)
+    # fit error of each exemplar against its retargeted segment (eqs. 1-6 are least squares)
+    errors = []
+    for i, seg in enumerate(spec.segments):
+        q, _, _ = cut_segment(seg, spec, args.mocap, rt, where=f"segments.{i}")
+        target = q[:, [DOF_NAMES.index(d) for d in spec.dofs]]
+        fitted = primitive.exemplar_trajectory(i, rbf.normalize_time(np.arange(q.shape[0], dtype=float)))
+        errors.append(float(np.mean((fitted - target) ** 2)))
+    print(json.dumps({"primitive": primitive.name, "file": str(out), "exemplars": len(primitive.exemplars),
+                      "adverbs": {a.name: [round(a.min, 4), round(a.max, 4)] for a in primitive.adverbs},
+                      "durations_s": [e.duration_s for e in primitive.exemplars],
+                      "rbf_mse_max_rad2": max(errors)}))
+    return 0
