@@ -1,0 +1,1 @@
+"""The controller service: performs primitives on command (paper §IV, Fig. 3)."""

@@ -1,0 +1,196 @@
+"""``ares controller``: the behavior-based controller of §IV on the bus (thin wiring around
+:class:`shared.control.controller.Controller`).
+
+* queryable ``robot/{robot}/perform``: PerformRequest → PerformReply (accepted + id, or rejected
+  with a code and reason); the *director* queues accepted requests;
+* subscribes ``robot/{robot}/joint_states``: every frame is one control tick on the sim clock;
+* publishes ``robot/{robot}/joint_commands`` (all 132 DOF, stamp = the tick's sim time, source =
+  the running movement's id or ``guard``) once per tick, i.e. at the simulator's publish rate;
+* publishes ``robot/{robot}/events``: accepted, started, finished, rejected, preempted,
+  posture_achieved, posture_lost (ControllerEvent JSON, with ids and sim times);
+* bad requests and frames are reported on ``service/controller/{instance}/errors``.
+
+Run: ``ares controller --connect tcp/127.0.0.1:7447 [--robot ares] [--max-queue 8]``
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shared import ares, keys
+from shared.codec import (CodecError, JointCommand, LayoutAnnouncer, decode_joint_state, encode_joint_command,
+                          encode_message)
+from shared.config import ConfigError, ServiceConfig, load_config
+from shared.control.controller import Controller
+from shared.control.feedforward import InverseDynamicsFeedforward
+from shared.control.posture import DefensivePosture, Posture, PostureFileError
+from shared.control.primitive_module import PlanSettings, PrimitiveModule
+from shared.primitive import Primitive, PrimitiveFileError
+from shared.service import Service
+
+PRIMITIVES_DIR = Path(__file__).resolve().parents[2] / "models" / "primitives"
+DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
+
+
+@dataclass
+class ControllerConfig(ServiceConfig):
+    """Behavior-based controller: performs primitives on command."""
+
+    primitives_dir: str = field(default=str(PRIMITIVES_DIR), metadata={"help": "directory of the primitive files"})
+    primitives: list[str] = field(default_factory=lambda: list(DEFAULT_PRIMITIVES),
+                                  metadata={"help": "primitives to load (one module each)"})
+    posture: str = field(default="guard", metadata={"help": "defensive posture file name in primitives_dir (no .json)"})
+    max_queue: int = field(default=8, metadata={"help": "requests that may wait behind the running one"})
+    min_duration_s: float = field(default=0.1, metadata={"help": "shortest duration a request may ask for"})
+    max_duration_s: float = field(default=5.0, metadata={"help": "longest duration a request may ask for"})
+    feedforward: bool = field(default=True, metadata={
+        "help": "servo targets from inverse dynamics of the plan (u = q + (τ + kv q̇)/kp) so joints track it"})
+    lookahead_s: float = field(default=0.0, metadata={
+        "help": "sample movements this far ahead of the tick's sim time (a cruder lag compensation)"})
+    return_speed_rad_s: float = field(default=3.0, metadata={"help": "peak joint speed of the return to the guard"})
+    min_return_s: float = field(default=0.4, metadata={"help": "shortest return to the guard"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.max_queue < 1:
+            raise ConfigError("max_queue must be ≥ 1")
+        if not (0 < self.min_duration_s <= self.max_duration_s):
+            raise ConfigError("need 0 < min_duration_s ≤ max_duration_s")
+        if not (0 <= self.lookahead_s < 0.5):
+            raise ConfigError("lookahead_s must be in [0, 0.5)")
+        if not (self.return_speed_rad_s > 0 and self.min_return_s >= 0):
+            raise ConfigError("return_speed_rad_s must be > 0 and min_return_s ≥ 0")
+        if not self.primitives:
+            raise ConfigError("load at least one primitive")
+
+
+def build_controller(cfg: ControllerConfig) -> Controller:
+    """Load the posture and primitive files and compose the controller (raises on bad files)."""
+    from shared.robot import Robot  # MuJoCo model for IK refinement
+
+    directory = Path(cfg.primitives_dir)
+    guard = Posture.load(directory / f"{cfg.posture}.json")
+    q_guard = guard.vector(ares.DOF_NAMES)
+    robot = Robot.load()
+    settings = PlanSettings(min_duration_s=cfg.min_duration_s, max_duration_s=cfg.max_duration_s,
+                            lookahead_s=cfg.lookahead_s)
+    modules = {}
+    for name in cfg.primitives:
+        primitive = Primitive.load(directory / f"{name}.json")
+        modules[primitive.name] = PrimitiveModule(primitive, q_guard, ares.DOF_NAMES, robot=robot, settings=settings)
+    defensive = DefensivePosture(q_guard, guard.tolerance_rad, guard.mask(ares.DOF_NAMES),
+                                 max_speed_rad_s=cfg.return_speed_rad_s, min_return_s=cfg.min_return_s)
+    return Controller(modules, defensive, ares.DOF_COUNT, posture_name=guard.name, max_queue=cfg.max_queue,
+                      limits=robot.limits, feedforward=InverseDynamicsFeedforward(robot) if cfg.feedforward else None)
+
+
+class ControllerService(Service):
+    name = "controller"
+
+    def __init__(self, config: ControllerConfig, controller: Controller) -> None:
+        super().__init__(config)
+        self.cfg = config
+        self.controller = controller
+        self.perform_key = keys.perform(config.robot)
+        self.state_key = keys.joint_states(config.robot)
+        self.command_key = keys.joint_commands(config.robot)
+        self.events_key = keys.events(config.robot)
+        self.announce = LayoutAnnouncer(every=100)
+        self._out_lock = threading.Lock()  # keeps commands and events in tick order across threads
+        self._seq = 0
+        self._measured = np.zeros(ares.DOF_COUNT)
+        self._have_full_state = False
+        self._cmd_pub = self._event_pub = self._sub = self._queryable = None
+
+    def start(self) -> None:
+        self._cmd_pub = self.session.declare_publisher(self.command_key)
+        self._event_pub = self.session.declare_publisher(self.events_key)
+        self._sub = self.session.declare_subscriber(self.state_key, self._on_state)
+        self._queryable = self.session.declare_queryable(self.perform_key, self._on_perform)
+        self.log.info("serving %s with %s; ticking on %s", self.perform_key,
+                      ", ".join(sorted(self.controller.director.modules)), self.state_key)
+
+    # --------------------------------------------------------------- callbacks
+    def _on_state(self, sample) -> None:
+        try:
+            state = decode_joint_state(sample.payload.to_bytes())
+        except CodecError as exc:
+            self.report_error("decode", str(exc), self.state_key)
+            return
+        if state.names == ares.DOF_NAMES:
+            self._measured = np.array(state.positions)
+            self._have_full_state = True
+        else:  # a subset: merge by name, unknown names are an error
+            index = {n: i for i, n in enumerate(ares.DOF_NAMES)}
+            unknown = [n for n in state.names if n not in index]
+            if unknown:
+                self.report_error("unknown_joint", f"joint_states names unknown DOFs {unknown[:5]}", self.state_key)
+                return
+            self._measured[[index[n] for n in state.names]] = state.positions
+        if not self._have_full_state:
+            return  # not safe to plan from a partly known posture
+        with self._out_lock:
+            out = self.controller.tick(float(state.stamp), self._measured)
+            if out.command is not None:
+                self._send_command(out.command, out.stamp)
+            self._send_events(out.events)
+        self.counters["ticks"] += 1
+
+    def _on_perform(self, query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else None
+        with self._out_lock:
+            out = self.controller.submit(payload)
+            if out.command is not None:  # started at once: the first command goes out now
+                self._send_command(out.command, out.stamp)
+            query.reply(self.perform_key, encode_message(out.reply))
+            self._send_events(out.events)
+        if out.reply.accepted:
+            self.counters["accepted"] += 1
+        else:
+            self.counters[f"rejected.{out.reply.code}"] += 1
+            self.report_error(out.reply.code or "rejected", out.reply.reason or "", self.perform_key)
+
+    # --------------------------------------------------------------- output
+    def _send_command(self, q: np.ndarray, stamp: float | None) -> None:
+        active = self.controller.active
+        cmd = JointCommand(ares.DOF_NAMES, q, stamp=float(stamp or 0.0), seq=self._seq, stream=self.cfg.robot,
+                           source=active.id if active is not None else "guard")
+        self._cmd_pub.put(encode_joint_command(cmd, names_inline=self.announce(ares.LAYOUT_ID)))
+        self._seq += 1
+
+    def _send_events(self, events) -> None:
+        for event in events:
+            self._event_pub.put(encode_message(event))
+            self.counters[f"events.{event.kind}"] += 1
+            if event.kind in ("started", "finished", "preempted"):
+                self.log.info("%s %s %s at sim %.3f s %s", event.kind, event.primitive, event.id, event.sim_time,
+                              event.detail)
+
+    def step(self) -> float:
+        self.gauges.update(queue=float(self.controller.queue_length),
+                           posture_error_rad=float(min(self.controller.defensive.last_error_rad, 1e9)),
+                           sim_time=float(self.controller.last_stamp or 0.0))
+        return 0.1
+
+    def shutdown(self) -> None:
+        if self._queryable is not None:
+            self._queryable.undeclare()
+        if self._sub is not None:
+            self._sub.undeclare()
+        with self._out_lock:
+            self._send_events(self.controller.stop())
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = load_config(ControllerConfig, argv, prog="ares controller")
+    try:
+        controller = build_controller(cfg)
+    except (PrimitiveFileError, PostureFileError, ValueError, OSError) as exc:
+        print(f"ares controller: error: {exc}")
+        return 2
+    return ControllerService(cfg, controller).run()

@@ -1,0 +1,1 @@
+"""``ares perform``: ask the controller to perform a primitive."""

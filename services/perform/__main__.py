@@ -1,0 +1,5 @@
+import sys
+
+from services.perform.main import main
+
+sys.exit(main())

@@ -1,0 +1,186 @@
+"""The controller service with the real simulator over Zenoh on loopback (multi-process tests).
+
+One router (in this process), one simulator process (real-time pace, physics on) and one
+controller process serve the whole module; the last test stops the controller with SIGTERM.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from shared import keys
+from shared.bus import client_config, open_router, open_session
+from shared.codec import decode_joint_state, decode_message, encode_message
+from shared.messages import ControllerEvent, ErrorReport, PerformRequest
+from shared.robot import Robot
+from services.perform.main import perform
+from tests.conftest import REPO, ServiceProcess, free_port, wait_for
+
+TICK_S = 0.01  # the simulator's default publish rate is 100 Hz: one control tick
+
+
+class Stack:
+    """Router + simulator + controller, and a probe session that records states and events."""
+
+    def __init__(self) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.router = open_router(self.endpoint)
+        self.sim = ServiceProcess(["-m", "services.simulator", "--connect", self.endpoint])
+        self.ctl = ServiceProcess(["-m", "services.controller", "--connect", self.endpoint, "--instance", "t1",
+                                   "--max-queue", "6"])
+        self.session = open_session(client_config(self.endpoint))
+        self.lock = threading.Lock()
+        self.events: list[ControllerEvent] = []
+        self.errors: list[ErrorReport] = []
+        self.states: dict[int, np.ndarray] = {}
+        self.session.declare_subscriber(keys.events("ares"), self._on_event)
+        self.session.declare_subscriber("service/controller/t1/errors", self._on_error)
+        self.session.declare_subscriber(keys.joint_states("ares"), self._on_state)
+
+    def _on_event(self, sample) -> None:
+        with self.lock:
+            self.events.append(decode_message(ControllerEvent, sample.payload.to_bytes()))
+
+    def _on_error(self, sample) -> None:
+        with self.lock:
+            self.errors.append(decode_message(ErrorReport, sample.payload.to_bytes()))
+
+    def _on_state(self, sample) -> None:
+        s = decode_joint_state(sample.payload.to_bytes())
+        with self.lock:
+            self.states[round(s.stamp / TICK_S)] = np.array(s.positions)
+
+    def event(self, kind: str, rid: str = "") -> ControllerEvent | None:
+        with self.lock:
+            return next((e for e in self.events if e.kind == kind and (not rid or e.id == rid)), None)
+
+    def wait_event(self, kind: str, rid: str = "", timeout: float = 15.0) -> ControllerEvent:
+        assert wait_for(lambda: self.event(kind, rid) is not None, timeout), (kind, rid, self.ctl_output())
+        return self.event(kind, rid)
+
+    def wait_idle(self, timeout: float = 15.0) -> None:
+        """Until the latest movement/posture event says the guard is held (nothing running)."""
+        def idle() -> bool:
+            with self.lock:
+                last = next((e for e in reversed(self.events)
+                             if e.kind in ("posture_achieved", "posture_lost", "started", "finished")), None)
+            return last is not None and last.kind == "posture_achieved"
+        assert wait_for(idle, timeout), self.ctl_output()
+
+    def perform(self, **request):
+        return perform(self.session, "ares", encode_message(PerformRequest(**request)), 10.0)
+
+    def ctl_output(self) -> str:
+        return "" if self.ctl.alive() else self.ctl.output()
+
+    def close(self) -> None:
+        self.session.close()
+        for p in (self.ctl, self.sim):
+            if p.alive():
+                p.terminate()
+        self.router.close()
+
+
+@pytest.fixture(scope="module")
+def stack():
+    s = Stack()
+    try:
+        s.wait_event("posture_achieved", timeout=60)  # both processes up, robot in the guard
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def robot() -> Robot:
+    return Robot.load()
+
+
+def test_jab_at_a_target_ends_with_the_fist_within_3cm(stack, robot):
+    target = [0.55, 0.14, 1.50]
+    reply = stack.perform(primitive="jab", target=target, duration_s=0.4, id="jab-1")
+    assert reply is not None and reply.accepted and reply.id == "jab-1", reply
+    finished = stack.wait_event("finished", "jab-1")
+    tick = round(finished.sim_time / TICK_S)
+    assert wait_for(lambda: tick in stack.states, 5)
+    fist = robot.site_position("l_fist", stack.states[tick])
+    assert np.linalg.norm(fist - np.array(target)) < 0.03
+
+
+def test_every_primitive_runs_in_turn_for_its_duration(stack):
+    """Five requests at once: each waits until the previous one ended and the guard is regained."""
+    durations = {"hook": 0.5, "uppercut": 0.6, "elbow": 0.45, "shield": 0.3, "jab": 0.35}
+    for name, d in durations.items():
+        reply = stack.perform(primitive=name, duration_s=d, id=f"all-{name}")
+        assert reply.accepted and reply.duration_s == d, reply
+    previous_end = None
+    for name, d in durations.items():
+        started = stack.wait_event("started", f"all-{name}")
+        finished = stack.wait_event("finished", f"all-{name}")
+        assert started.duration_s == d and finished.duration_s == d
+        assert abs((finished.sim_time - started.sim_time) - d) <= TICK_S + 1e-6
+        if previous_end is not None:  # the guard was achieved between the two movements
+            with stack.lock:
+                regained = [e for e in stack.events if e.kind == "posture_achieved"
+                            and previous_end < e.sim_time <= started.sim_time]
+            assert regained, f"{name} started at {started.sim_time} without the guard regained"
+        previous_end = finished.sim_time
+
+
+def test_bad_requests_get_specific_rejections_and_serving_goes_on(stack):
+    cases = [
+        (b"", "malformed"),
+        (b"{oops", "malformed"),
+        (b'{"primitive": "jab", "target": [0.5, 0.1]}', "malformed"),
+        (b'{"primitive": "kick"}', "unknown_primitive"),
+        (b'{"primitive": "jab", "target": [0.55, 0.9, 1.5]}', "out_of_range"),
+        (b'{"primitive": "hook", "duration_s": -1}', "bad_duration"),
+    ]
+    for payload, code in cases:
+        reply = perform(stack.session, "ares", payload, 10.0)
+        assert reply is not None and not reply.accepted and reply.code == code, (payload, reply)
+    reply = perform(stack.session, "ares", b'{"primitive": "jab", "target": [0.55, 0.9, 1.5]}', 10.0)
+    assert "target_y in [" in reply.reason and "] m" in reply.reason  # the range is stated
+    # queue full: 6 may wait behind the running one
+    stack.wait_idle()
+    replies = [stack.perform(primitive="shield", duration_s=0.3, id=f"q{i}") for i in range(8)]
+    codes = [r.code for r in replies]
+    assert codes[:7] == [None] * 7 and codes[7] == "queue_full", codes
+    assert wait_for(lambda: any(e.code == "unknown_primitive" for e in stack.errors), 5)
+    # garbage on joint_states is reported, not fatal
+    stack.session.put(keys.joint_states("ares"), b"not a joint frame")
+    assert wait_for(lambda: any(e.code == "decode" for e in stack.errors), 5)
+    for i in range(7):
+        stack.wait_event("finished", f"q{i}", timeout=30)
+    assert stack.ctl.alive()
+
+
+def test_perform_cli_prints_reply_and_finished_event(stack):
+    proc = subprocess.run([sys.executable, "-m", "services.perform", "uppercut", "--duration", "0.4", "--wait",
+                           "--id", "cli-1", "--connect", stack.endpoint], cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    reply, event = (json.loads(line) for line in proc.stdout.strip().splitlines())
+    assert reply["accepted"] and reply["id"] == "cli-1"
+    assert event["kind"] == "finished" and event["id"] == "cli-1" and event["duration_s"] == 0.4
+    rejected = subprocess.run([sys.executable, "-m", "services.perform", "jab", "--params", "9", "9", "9",
+                               "--connect", stack.endpoint], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert rejected.returncode == 1 and json.loads(rejected.stdout)["code"] == "out_of_range"
+
+
+def test_sigterm_mid_movement_exits_cleanly(stack):
+    reply = stack.perform(primitive="hook", duration_s=3.0, id="long")
+    assert reply.accepted
+    stack.wait_event("started", "long")
+    time.sleep(0.3)
+    assert stack.ctl.terminate() == 0
+    preempted = stack.wait_event("preempted", "long", timeout=5)
+    assert "stopping" in preempted.detail
+    assert stack.event("finished", "long") is None
