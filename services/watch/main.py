@@ -145,9 +145,10 @@ class Board:
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(WatchConfig, argv, prog="ares watch")
     stop = threading.Event()
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, lambda *_: stop.set())
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
     board = Board()
     session = open_session(cfg)
     subs = []
@@ -180,4 +181,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         for sub in subs:
             sub.undeclare()
         session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
