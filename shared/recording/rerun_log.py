@@ -7,6 +7,7 @@ Entity paths (``{src}/{stream}`` is ``robot/ares`` or ``mocap/<name>``):
 | ``/world/{src}/{stream}/{boxes,capsules,ellipsoids}`` | the Ares geoms posed from that stream's joint_states; mocap streams stand beside the robot |
 | ``/joints/{src}/{stream}/{primitive}`` | time series of the DOFs that primitive uses (one line per DOF) |
 | ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1], one lane per primitive and stream |
+| ``/world/{src}/{stream}/prediction/{primitive}`` | the effector's predicted path (from Prediction messages) |
 | ``/log/events/{robot}``, ``/log/decisions/…``, ``/log/errors``, ``/log/services``, ``/log/raw`` | text logs |
 
 Timelines: ``wall_time`` (receive time) on everything; ``sim_time`` for the robot's messages
@@ -41,19 +42,24 @@ APP_ID = "ares"
 MOCAP_SPACING_M = 1.2  # mocap copies stand this far apart along +y, beside the robot at y = 0
 
 
-def load_primitive_dofs(directory: str | Path) -> dict[str, list[str]]:
-    """``{primitive name: its DOFs}`` for every primitive file in a directory (others skipped)."""
+def load_primitive_info(directory: str | Path) -> dict[str, tuple[list[str], str | None]]:
+    """``{primitive name: (its DOFs, its effector site)}`` for every primitive file in a directory."""
     from shared.primitive import Primitive, PrimitiveFileError
 
-    out: dict[str, list[str]] = {}
+    out: dict[str, tuple[list[str], str | None]] = {}
     for path in sorted(Path(directory).glob("*.json")):
         try:
             prim = Primitive.load(path)
         except (PrimitiveFileError, ValueError) as exc:
             log.debug("not a primitive file, no joint plot: %s (%s)", path, exc)
             continue
-        out[prim.name] = list(prim.dofs)
+        out[prim.name] = (list(prim.dofs), prim.effector)
     return out
+
+
+def load_primitive_dofs(directory: str | Path) -> dict[str, list[str]]:
+    """``{primitive name: its DOFs}`` for every primitive file in a directory (others skipped)."""
+    return {name: dofs for name, (dofs, _) in load_primitive_info(directory).items()}
 
 
 def blueprint(streams: Sequence[tuple[str, str]], primitives: Sequence[str]) -> rrb.Blueprint:
@@ -82,6 +88,29 @@ def blueprint(streams: Sequence[tuple[str, str]], primitives: Sequence[str]) -> 
         rrb.TimePanel(timeline="sim_time"),
         collapse_panels=False,
     )
+
+
+def predicted_path(robot, q0: np.ndarray | None, dofs: Sequence[str], positions: Sequence[Sequence[float]],
+                   effector: str) -> np.ndarray | None:
+    """World positions (n, 3) of ``effector`` for each predicted row of ``dofs`` angles; DOFs the
+    prediction leaves out keep their values in ``q0`` (the stream's last pose, zero if None).
+    None when the rows do not match the DOFs or the model has no such site."""
+    q0 = robot.zero() if q0 is None else q0
+    index = {n: i for i, n in enumerate(robot.dof_names)}
+    src = np.array([k for k, d in enumerate(dofs) if d in index], dtype=np.intp)
+    dst = np.array([index[d] for d in dofs if d in index], dtype=np.intp)
+    rows = np.asarray(positions, dtype=float)
+    if rows.ndim != 2 or rows.shape[1] != len(dofs):
+        return None
+    points = np.empty((len(rows), 3))
+    for k, row in enumerate(rows):
+        q = q0.copy()
+        q[dst] = row[src]
+        try:
+            points[k] = robot.site_position(effector, q)
+        except KeyError:
+            return None
+    return points
 
 
 class _Series:
@@ -123,8 +152,13 @@ class RerunLogger:
 
     def __init__(self, rec: rr.RecordingStream, *, robot_id: str = "ares", primitives: Mapping[str, Sequence[str]] | None = None,
                  extra_dofs: Sequence[str] = (), robot_model: str | Path | None = None, robot_hz: float = 30.0,
-                 batch_rows: int = 64, batch_seconds: float = 0.1) -> None:
+                 batch_rows: int = 64, batch_seconds: float = 0.1, effectors: Mapping[str, str | None] | None = None,
+                 prediction_hz: float = 10.0) -> None:
         self.rec = rec
+        self.effectors = {k: v for k, v in (effectors or {}).items() if v}
+        self.prediction_period = 1.0 / prediction_hz if prediction_hz > 0 else 0.0
+        self._last_q: dict[str, np.ndarray] = {}
+        self._last_prediction: dict[str, float] = {}
         self.batch_rows = batch_rows
         self.batch_seconds = batch_seconds
         self._series: dict[str, _Series] = {}
@@ -222,10 +256,30 @@ class RerunLogger:
             self.rec.log("log/services", rr.TextLog(f"{value.key} {'up' if value.alive else 'gone'}",
                                                     level="INFO" if value.alive else "WARN"))
         elif isinstance(value, Prediction):
-            return  # kept in MCAP; no Rerun view yet
+            if not self._prediction(value, log_ns):
+                return
         else:
             return  # ServiceStats and the like: MCAP only
         self.logged += 1
+
+    def _prediction(self, p: Prediction, log_ns: int) -> bool:
+        """The effector's predicted path (forward kinematics of the predicted angles) as a 3D line
+        beside the stream's robot, at most ``prediction_hz`` per primitive and stream."""
+        effector = self.effectors.get(p.primitive)
+        if self.geoms is None or effector is None or not p.positions:
+            return False
+        base = f"{p.source}/{p.stream}"
+        path = f"world/{base}/prediction/{p.primitive}"
+        last = self._last_prediction.get(path)
+        if last is not None and 0 <= p.stamp - last < self.prediction_period:
+            return False
+        points = predicted_path(self.geoms.robot, self._last_q.get(base), p.dofs, p.positions, effector)
+        if points is None:
+            return False
+        self._time(log_ns, p.source, p.stamp)
+        self.rec.log(path, rr.LineStrips3D([points], radii=0.006, colors=[(255, 150, 0)]))
+        self._last_prediction[path] = p.stamp
+        return True
 
     def _joint_state(self, topic: str, js: JointState, log_ns: int) -> None:
         src, stream = topic.split("/")[:2]
@@ -239,6 +293,7 @@ class RerunLogger:
                     self.rec.log(f"world/{base}", rr.Transform3D(translation=[0.0, MOCAP_SPACING_M * slot, 0.0]), static=True)
                 self.geoms.log(self.rec, f"world/{base}", js.names, js.positions)
                 self._last_pose[base] = js.stamp
+                self._last_q[base] = self.geoms.joint_vector(js.names, js.positions)
         plots = self._plot_index.get(js.names)
         if plots is None:
             index = {n: i for i, n in enumerate(js.names)}
@@ -304,10 +359,12 @@ class RerunThread(threading.Thread):
         model = resolve(cfg.robot_model)
         if not model.is_file():
             service_log.warning("robot model %s not found: no 3D robot in Rerun", cfg.robot_model)
-        primitives = load_primitive_dofs(resolve(cfg.primitives))
+        info = load_primitive_info(resolve(cfg.primitives))
+        primitives = {name: dofs for name, (dofs, _) in info.items()}
         if not primitives:
             service_log.warning("no primitive files in %s: no per-primitive joint plots", cfg.primitives)
         logger = RerunLogger(rec, robot_id=cfg.robot, primitives=primitives,
+                             effectors={name: eff for name, (_, eff) in info.items()},
                              extra_dofs=cfg.plot_dofs, robot_model=model if model.is_file() else None,
                              robot_hz=cfg.rerun_robot_hz)
         rec.send_blueprint(logger.blueprint())

@@ -154,7 +154,8 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
     paths = entity_paths(rrd)
     expected = {"/world/robot/ares/boxes", "/world/robot/ares/capsules", "/world/mocap/cmu_02_05/boxes",
                 "/recognition/robot/ares/jab", "/joints/robot/ares/jab", "/joints/mocap/cmu_02_05/hook",
-                "/log/events/ares", "/log/decisions/robot/ares", "/log/errors", "/log/raw", "/log/services"}
+                "/log/events/ares", "/log/decisions/robot/ares", "/log/errors", "/log/raw", "/log/services",
+                "/world/robot/ares/prediction/jab"}
     assert expected <= paths, expected - paths
 
 

@@ -13,8 +13,8 @@ import pytest
 
 from shared import ares
 from shared.codec import JointState, encode_joint_state, encode_message
-from shared.messages import ControllerEvent, DecisionEvent, RecognitionResult
-from shared.recording.rerun_log import RerunLogger, blueprint, load_primitive_dofs, open_recording
+from shared.messages import ControllerEvent, DecisionEvent, Prediction, RecognitionResult
+from shared.recording.rerun_log import RerunLogger, blueprint, load_primitive_dofs, open_recording, predicted_path
 from shared.recording.rerun_robot import RobotGeoms
 from shared.recording.topics import Decoder
 
@@ -53,6 +53,22 @@ def test_geoms_follow_the_mujoco_pose():
     assert np.count_nonzero(q2) == 2
 
 
+def test_predicted_path_is_the_effector_under_the_predicted_angles():
+    geoms = RobotGeoms.load(MODEL)
+    q0 = geoms.robot.zero()
+    q0[ares.DOF_NAMES.index("spine_20_z")] = 0.3  # a DOF the prediction leaves out keeps its value
+    rows = [[0.0, 0.0], [0.5, -0.8]]
+    dofs = ["r_shoulder_y", "r_elbow_z"]
+    got = predicted_path(geoms.robot, q0, dofs, rows, "r_fist")
+    for row, point in zip(rows, got):
+        q = q0.copy()
+        q[[ares.DOF_NAMES.index(d) for d in dofs]] = row
+        np.testing.assert_allclose(point, geoms.robot.site_position("r_fist", q), atol=1e-12)
+    assert np.linalg.norm(got[1] - got[0]) > 0.05  # the fist moves
+    assert predicted_path(geoms.robot, None, dofs, [[0.1]], "r_fist") is None  # rows do not match dofs
+    assert predicted_path(geoms.robot, None, dofs, rows, "no_such_site") is None
+
+
 def test_primitive_dofs_are_read_from_the_model_files():
     dofs = load_primitive_dofs(REPO / "models" / "primitives")
     assert {"jab", "hook", "elbow", "shield", "uppercut"} <= set(dofs)
@@ -73,7 +89,8 @@ def test_blueprint_has_a_lane_per_primitive_and_stream():
 def test_rrd_holds_the_expected_entities(tmp_path):
     rrd = tmp_path / "t.rrd"
     rec = open_recording(rrd=str(rrd))
-    logger = RerunLogger(rec, primitives={"jab": ["r_shoulder_x", "r_elbow_z"]}, robot_model=MODEL, robot_hz=0)
+    logger = RerunLogger(rec, primitives={"jab": ["r_shoulder_x", "r_elbow_z"]}, robot_model=MODEL, robot_hz=0,
+                         effectors={"jab": "r_fist"})
     rec.send_blueprint(logger.blueprint())
     dec = Decoder()
     now = time.time_ns()
@@ -90,6 +107,9 @@ def test_rrd_holds_the_expected_entities(tmp_path):
         (encode_message(DecisionEvent(source="robot", stream="ares", primitive="jab", seq=3, stamp=0.03, decision=True,
                                       probability=0.8)), "recognition/robot/ares/jab/events"),
         (b"junk", "robot/ares/events"),
+        (encode_message(Prediction(source="robot", stream="ares", primitive="jab", seq=5, stamp=0.05, params=[0.4, 0, 1.4],
+                                   phase=0.3, residual_rad=0.01, dofs=["r_shoulder_x", "r_elbow_z"], times=[0.1, 0.2, 0.3],
+                                   positions=[[0.1, 0.2], [0.2, 0.4], [0.3, 0.6]])), "prediction/robot/ares/jab"),
     ]:
         logger.log(dec.decode(key, payload, now), now)
     logger.flush(force=True)
@@ -103,7 +123,7 @@ def test_rrd_holds_the_expected_entities(tmp_path):
         "/world/robot/ares/boxes", "/world/robot/ares/capsules", "/world/robot/ares/ellipsoids",
         "/world/mocap/cmu_02_05/boxes", "/world/mocap/cmu_02_05",
         "/joints/robot/ares/jab", "/joints/mocap/cmu_02_05/jab", "/recognition/mocap/cmu_02_05/jab",
-        "/log/events/ares", "/log/decisions/robot/ares", "/log/raw",
+        "/log/events/ares", "/log/decisions/robot/ares", "/log/raw", "/world/robot/ares/prediction/jab",
     }
     assert expected <= paths, expected - paths
 
