@@ -43,16 +43,19 @@ class WatchConfig(BusConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for s in self.stream:
-            parts = s.split("/")
-            if len(parts) != 2:
-                raise ConfigError(f"--stream takes source/stream (e.g. robot/ares or mocap/*), got {s!r}")
-            for p in parts:
+        try:
+            for s in self.stream:
+                parts = s.split("/")
+                if len(parts) != 2:
+                    raise ConfigError(f"--stream takes source/stream (e.g. robot/ares or mocap/*), got {s!r}")
+                for p in parts:
+                    if p != "*":
+                        keys.chunk(p, "stream part")
+            for p in self.primitive:
                 if p != "*":
-                    keys.chunk(p, "stream part")
-        for p in self.primitive:
-            if p != "*":
-                keys.chunk(p, "primitive")
+                    keys.chunk(p, "primitive")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         if not 0.1 <= self.refresh_hz <= 60:
             raise ConfigError(f"refresh_hz must be in [0.1, 60], got {self.refresh_hz}")
         if self.duration_s < 0:
