@@ -48,9 +48,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # fit error of each exemplar against its retargeted segment (eqs. 1-6 are least squares)
     errors = []
     for i, seg in enumerate(spec.segments):
-        q, _, _ = cut_segment(seg, spec, args.mocap, rt, where=f"segments.{i}")
+        q, times, _, _ = cut_segment(seg, spec, args.mocap, rt, where=f"segments.{i}")
         target = q[:, [DOF_NAMES.index(d) for d in spec.dofs]]
-        fitted = primitive.exemplar_trajectory(i, rbf.normalize_time(np.arange(q.shape[0], dtype=float)))
+        fitted = primitive.exemplar_trajectory(i, rbf.normalize_time(times))
         errors.append(float(np.mean((fitted - target) ** 2)))
     print(json.dumps({"primitive": primitive.name, "file": str(out), "exemplars": len(primitive.exemplars),
                       "adverbs": {a.name: [round(a.min, 4), round(a.max, 4)] for a in primitive.adverbs},

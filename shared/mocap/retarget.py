@@ -186,6 +186,8 @@ class Retargeter:
             if not (np.isfinite(rate_hz) and rate_hz > 0):
                 raise ValueError(f"rate_hz must be positive, got {rate_hz}")
             out_t = np.arange(0.0, times[-1] + 1e-9, 1.0 / rate_hz) if n > 1 else times
+            if times[-1] - out_t[-1] > 1e-9:  # always end on the last source frame
+                out_t = np.append(out_t, times[-1])
             if n > 1:
                 local = {j: Slerp(times, r)(out_t) for j, r in local.items()}
             frames = motion.first_frame + np.clip(np.rint(out_t / motion.frame_time).astype(int), 0, n - 1)

@@ -109,8 +109,9 @@ def mirror_q(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def cut_segment(seg: Segment, spec: SegmentFile, root: Path, rt: Retargeter, where: str = "") -> tuple[np.ndarray, float, str]:
-    """Retargeted Ares angles (n, 132) of one segment, its duration (s) and a source string."""
+def cut_segment(seg: Segment, spec: SegmentFile, root: Path, rt: Retargeter,
+                where: str = "") -> tuple[np.ndarray, np.ndarray, float, str]:
+    """Retargeted Ares angles (n, 132) of one segment, their times (s), its duration (s) and a source string."""
     path = Path(seg.file) if Path(seg.file).is_absolute() else root / seg.file
     motion = read_motion(path)
     first, last = motion.first_frame, motion.first_frame + motion.frame_count - 1
@@ -121,7 +122,7 @@ def cut_segment(seg: Segment, spec: SegmentFile, root: Path, rt: Retargeter, whe
     q = mirror_q(result.q) if seg.mirror else result.q
     duration = (seg.end - seg.start) * motion.frame_time
     source = f"{Path(seg.file).as_posix()} frames {seg.start}-{seg.end}" + (" mirrored" if seg.mirror else "")
-    return q, duration, source
+    return q, result.times, duration, source
 
 
 def fit_primitive(spec: SegmentFile, root: str | Path, rt: Retargeter | None = None) -> Primitive:
@@ -131,12 +132,12 @@ def fit_primitive(spec: SegmentFile, root: str | Path, rt: Retargeter | None = N
     cols = np.array([ares.DOF_NAMES.index(d) for d in spec.dofs])
     exemplars, starts = [], []
     for i, seg in enumerate(spec.segments):
-        q, duration, source = cut_segment(seg, spec, root, rt, where=f"segments.{i}")
+        q, times, duration, source = cut_segment(seg, spec, root, rt, where=f"segments.{i}")
         if seg.adverbs is not None:
             adverbs = list(seg.adverbs)
         else:
             adverbs = [float(round(v, 6)) for v in rt.robot.site_position(spec.effector, q[-1])]
-        t = rbf.normalize_time(np.arange(q.shape[0], dtype=float))
+        t = rbf.normalize_time(times)
         coeffs = rbf.fit_coefficients(t, q[:, cols], spec.rbf_count)
         exemplars.append(Exemplar(adverbs=adverbs, duration_s=round(duration, 6),
                                   coefficients=np.round(coeffs, 9).tolist(), source=source))

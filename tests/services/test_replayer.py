@@ -53,12 +53,18 @@ def test_replay_delivers_every_frame_in_order_at_the_file_rate(bus, router, spaw
 
 
 @pytest.mark.slow
-def test_replay_stops_cleanly_on_sigterm_while_looping(router, spawn):
+def test_replay_stops_cleanly_on_sigterm_while_looping(bus, router, spawn):
+    frames: list[int] = []
+    sub = bus.declare_subscriber(keys.mocap_joint_states("box"),
+                                 lambda sample: frames.append(decode_joint_state(sample.payload.to_bytes()).frame))
     proc = spawn("-m", "services.replayer", str(MOCAP / "other" / "Boxing_Toes.bvh"), "--connect", router,
-                 "--loop", "--start", "0", "--end", "99", "--wait-subscriber-s", "0")
-    time.sleep(4.0)
+                 "--stream", "box", "--loop", "--start", "0", "--end", "49", "--rate", "4")
+    # 50 frames at 400 Hz: wait for more than two passes, then stop it mid-loop
+    assert wait_for(lambda: len(frames) > 120, timeout=40), (len(frames), proc.output())
     assert proc.alive()
     assert proc.terminate() == 0
+    sub.undeclare()
+    assert frames[:100] == list(range(50)) * 2
 
 
 def test_replay_rejects_a_corrupt_file_with_file_and_line(tmp_path, spawn):

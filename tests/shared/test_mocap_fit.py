@@ -33,11 +33,16 @@ def test_punch_exemplars_reproduce_their_segments_and_end_at_their_adverbs(rt, p
     assert len(punch.exemplars) == len(spec.segments) == 5 and len(punch.dofs) == 12
     cols = [ares.DOF_NAMES.index(d) for d in punch.dofs]
     for i, seg in enumerate(spec.segments):
-        q, duration, _ = cut_segment(seg, spec, MOCAP, rt)
-        t = rbf.normalize_time(np.arange(q.shape[0], dtype=float))
+        q, times, duration, _ = cut_segment(seg, spec, MOCAP, rt)
+        assert times[-1] == pytest.approx(duration)
+        t = rbf.normalize_time(times)
         fitted = punch.exemplar_trajectory(i, t)
         assert np.mean((fitted - q[:, cols]) ** 2) < 1e-5
         assert punch.exemplars[i].duration_s == pytest.approx(duration, abs=1e-6)
+        # between the fitted samples too: against the same segment retargeted at 3 kHz
+        dense_q, dense_t, _, _ = cut_segment(seg, spec.model_copy(update={"resample_hz": 3000.0}), MOCAP, rt)
+        between = punch.exemplar_trajectory(i, rbf.normalize_time(dense_t)) - dense_q[:, cols]
+        assert np.degrees(np.abs(between).max()) < 2.0
         # the adverbs are where the fist ends up (Ares forward kinematics of the last frame)
         assert np.allclose(punch.exemplars[i].adverbs, rt.robot.site_position("r_fist", q[-1]), atol=1e-6)
     # a real punch: the fist ends well in front of the chest, the elbow nearly straight
