@@ -30,6 +30,7 @@ from shared.control.controller import Controller
 from shared.control.feedforward import InverseDynamicsFeedforward
 from shared.control.posture import DefensivePosture, Posture, PostureFileError
 from shared.control.primitive_module import PlanSettings, PrimitiveModule
+from shared.messages import PerformRequest
 from shared.primitive import Primitive, PrimitiveFileError
 from shared.service import Service
 
@@ -83,6 +84,10 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     for name in cfg.primitives:
         primitive = Primitive.load(directory / f"{name}.json")
         modules[primitive.name] = PrimitiveModule(primitive, q_guard, ares.DOF_NAMES, robot=robot, settings=settings)
+    for module in modules.values():  # warm up (numba loads, MuJoCo buffers) so the first request is fast
+        module.plan(PerformRequest(primitive=module.name, target=None))
+        if module.primitive.effector is not None:
+            module.plan(PerformRequest(primitive=module.name, target=module.ranges.mean(axis=1).tolist()))
     defensive = DefensivePosture(q_guard, guard.tolerance_rad, guard.mask(ares.DOF_NAMES),
                                  max_speed_rad_s=cfg.return_speed_rad_s, min_return_s=cfg.min_return_s)
     return Controller(modules, defensive, ares.DOF_COUNT, posture_name=guard.name, max_queue=cfg.max_queue,
