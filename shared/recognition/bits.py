@@ -1,20 +1,21 @@
 """Bitset time sets for the recognizer: B time bins packed into W = B/64 uint64 words.
 
-Every function is a small ``numba.njit`` helper meant to be inlined into the recognition
-kernels; a set is a contiguous ``uint64[W]`` view (bin b is bit ``b % 64`` of word ``b // 64``).
-The empty set and "no bin" are spelled ``B`` where a bin index is returned.
+A set lives in a row of a 3-D uint64 array, ``s[k, r, :]`` (bin b is bit ``b % 64`` of word
+``b // 64``); helpers take the array and the two indices rather than a 1-D view, because numba
+reference-counts every view it creates (an atomic increment and decrement per view), which
+measured as a large share of the per-frame cost. "No bin" is spelled ``nb`` (= B).
 
 Usage (inside numba code)::
 
-    b = first_bit(s, nbins)        # smallest bin in s, or nbins if s is empty
-    c = popcount_set(s)            # number of bins in s
+    b = first_bit(s, k, r, nb)        # smallest bin in s[k, r], or nb if empty
+    c = popcount_set(s, k, r)         # number of bins in s[k, r]
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
-from llvmlite import ir
+from llvmlite import ir  # noqa: F401  (llvmlite is what the intrinsic below emits into)
 from numba.core import types
 from numba.core.extending import intrinsic
 from numba.cpython.unsafe.numbers import trailing_zeros
@@ -22,6 +23,7 @@ from numba.cpython.unsafe.numbers import trailing_zeros
 ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
 ZERO = np.uint64(0)
 U1 = np.uint64(1)
+_JIT = dict(cache=True, inline="always", error_model="numpy")
 
 
 @intrinsic
@@ -36,95 +38,71 @@ def _ctpop(typingctx, src):
     return src(src), codegen
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_JIT)
 def popcount(x: np.uint64) -> int:
     return int(_ctpop(x))
 
 
-@numba.njit(cache=True, inline="always")
-def popcount_set(s: np.ndarray) -> int:
+@numba.njit(**_JIT)
+def ctz(x: np.uint64) -> int:
+    return int(trailing_zeros(x))
+
+
+@numba.njit(**_JIT)
+def popcount_set(s, k, r) -> int:
     c = 0
-    for w in range(s.shape[0]):
-        c += int(_ctpop(s[w]))
+    for w in range(s.shape[2]):
+        c += int(_ctpop(s[k, r, w]))
     return c
 
 
-@numba.njit(cache=True, inline="always")
-def is_empty(s: np.ndarray) -> bool:
-    for w in range(s.shape[0]):
-        if s[w] != ZERO:
+@numba.njit(**_JIT)
+def is_empty(s, k, r) -> bool:
+    for w in range(s.shape[2]):
+        if s[k, r, w] != ZERO:
             return False
     return True
 
 
-@numba.njit(cache=True, inline="always")
-def next_set(s: np.ndarray, b: int, nbins: int) -> int:
-    """Smallest set bin >= b, or nbins."""
-    if b >= nbins:
-        return nbins
-    w = b >> 6
-    x = s[w] & (ONES << np.uint64(b & 63))
-    while True:
+@numba.njit(**_JIT)
+def first_bit(s, k, r, nb) -> int:
+    """Smallest set bin of s[k, r], or nb."""
+    for w in range(s.shape[2]):
+        x = s[k, r, w]
         if x != ZERO:
             return (w << 6) + int(trailing_zeros(x))
-        w += 1
-        if w >= s.shape[0]:
-            return nbins
-        x = s[w]
+    return nb
 
 
-@numba.njit(cache=True, inline="always")
-def next_clear(s: np.ndarray, b: int, nbins: int) -> int:
-    """Smallest clear bin >= b, or nbins."""
-    if b >= nbins:
-        return nbins
-    w = b >> 6
-    x = (~s[w]) & (ONES << np.uint64(b & 63))
-    while True:
-        if x != ZERO:
-            return (w << 6) + int(trailing_zeros(x))
-        w += 1
-        if w >= s.shape[0]:
-            return nbins
-        x = ~s[w]
-
-
-@numba.njit(cache=True, inline="always")
-def first_bit(s: np.ndarray, nbins: int) -> int:
-    return next_set(s, 0, nbins)
-
-
-@numba.njit(cache=True, inline="always")
-def kth_bit(s: np.ndarray, k: int, nbins: int) -> int:
-    """The k-th (0-based) set bin of s, or nbins if s has at most k bins."""
-    for w in range(s.shape[0]):
-        x = s[w]
+@numba.njit(**_JIT)
+def kth_bit(s, k, r, idx, nb) -> int:
+    """The idx-th (0-based) set bin of s[k, r], or nb if it has at most idx bins."""
+    for w in range(s.shape[2]):
+        x = s[k, r, w]
         c = int(_ctpop(x))
-        if k < c:
-            for _ in range(k):
+        if idx < c:
+            for _ in range(idx):
                 x &= x - U1  # drop the lowest set bit
             return (w << 6) + int(trailing_zeros(x))
-        k -= c
-    return nbins
+        idx -= c
+    return nb
 
 
-@numba.njit(cache=True, inline="always")
-def median_bit(s: np.ndarray, nbins: int) -> int:
-    """The lower median of the set bins of s, or nbins if empty."""
-    c = popcount_set(s)
+@numba.njit(**_JIT)
+def median_bit(s, k, r, nb) -> int:
+    """The lower median of the set bins of s[k, r], or nb if empty."""
+    c = popcount_set(s, k, r)
     if c == 0:
-        return nbins
-    return kth_bit(s, (c - 1) // 2, nbins)
+        return nb
+    return kth_bit(s, k, r, (c - 1) // 2, nb)
 
 
-@numba.njit(cache=True, inline="always")
-def suffix_into(out: np.ndarray, q: int) -> None:
-    """out = the bins >= q (the [q, 1] hypothesis); q >= B gives the empty set."""
-    for w in range(out.shape[0]):
-        lo = w << 6
-        if q <= lo:
-            out[w] = ONES
-        elif q >= lo + 64:
-            out[w] = ZERO
-        else:
-            out[w] = ONES << np.uint64(q - lo)
+@numba.njit(**_JIT)
+def suffix_word(w: int, q: int) -> np.uint64:
+    """Word w of the set of bins >= q (the [q, 1] hypothesis)."""
+    lo = w << 6
+    if q <= lo:
+        return ONES
+    if q >= lo + 64:
+        return ZERO
+    return ONES << np.uint64(q - lo)

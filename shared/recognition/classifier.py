@@ -24,6 +24,8 @@ from shared.recognition.sampling import SamplingSettings
 from shared.recognition.tables import Tables, load_or_build
 
 MAX_N = 64
+_push_frame = kernels.push_frame
+_tuple_new = tuple.__new__
 
 
 class RecognitionInputError(ValueError):
@@ -52,14 +54,20 @@ class BatchResult:
 
 
 class StreamState:
-    """Ring buffer of the last n frames' features for one stream (see kernels module docstring)."""
+    """Ring buffer of the last n frames' features for one stream (see kernels module docstring).
 
-    __slots__ = ("rset", "rf", "n", "j")
+    ``buf`` is the one uint64 buffer the kernels see; ``rset`` and ``rf`` are views of it.
+    """
+
+    __slots__ = ("buf", "rset", "rf", "n", "j")
 
     def __init__(self, n: int, j: int, words: int) -> None:
         self.n, self.j = n, j
-        self.rset = np.zeros((n + 1, j + 1, words), dtype=np.uint64)
-        self.rf = np.zeros((n + 1, 4 * j + 6), dtype=np.float64)  # row n needs 6 fields even for j = 1
+        rset_shape, rf_shape = kernels.state_shapes(n, j, words)
+        self.buf = np.zeros(kernels.state_size(n, j, words), dtype=np.uint64)
+        split = int(np.prod(rset_shape))
+        self.rset = self.buf[:split].reshape(rset_shape)
+        self.rf = self.buf[split:].view(np.float64).reshape(rf_shape)
 
     @property
     def frames(self) -> int:
@@ -89,8 +97,10 @@ class Classifier:
         self.settings = SamplingSettings.from_kwargs(sampling)
         self.tables, self.tables_loaded = load_or_build(primitive, self.epsilon, self.settings, cache_dir)
         t = self.tables
-        self._args = (t.par, t.prefix, t.bits)
+        self._par, self._tab = t.par, t.tab
         self._j = len(primitive.dofs)
+        if self._j > kernels.MAX_DOFS:
+            raise ValueError(f"{primitive.name} has {self._j} DOFs; the classifier handles up to {kernels.MAX_DOFS}")
         self._words = self.settings.words
 
     # ------------------------------------------------------------------------------ info
@@ -122,16 +132,14 @@ class Classifier:
 
     def push(self, state: StreamState, frame: np.ndarray) -> FrameResult:
         """Add one frame (j,) radians to the stream; the result for the window ending at it."""
-        rf = state.rf
+        # Kept lean (benchmarked per call): one compiled call, then one C-level tuple build.
         try:
-            status = kernels.push_frame(*self._args, state.rset, rf, frame)
+            status, p, llr, phase, seen = _push_frame(self._par, self._tab, state.buf, frame)
         except TypeError:  # not a contiguous float64 vector: convert (slow path)
-            status = kernels.push_frame(*self._args, state.rset, rf, self._as_frame(frame))
+            status, p, llr, phase, seen = _push_frame(self._par, self._tab, state.buf, self._as_frame(frame))
         if status:
             self._raise_frame(status, frame)
-        row = rf[state.n]
-        p = float(row[3])
-        return FrameResult(p, float(row[2]), p > self.threshold, float(row[4]), int(row[1]))
+        return _tuple_new(FrameResult, (p, llr, p > self.threshold, phase, seen))
 
     def batch(self, frames: np.ndarray, state: StreamState | None = None) -> BatchResult:
         """Results for every frame of a recording (T, j), as if pushed one by one into a fresh
@@ -149,7 +157,7 @@ class Classifier:
                 f"{int(bad.any(axis=1).sum())} frame(s) affected")
         st = state if state is not None else self.new_stream()
         out = np.empty((arr.shape[0], 3))
-        status = kernels.push_frames(*self._args, st.rset, st.rf, arr, out)
+        status = kernels.push_frames(self._par, self._tab, st.buf, arr, out)
         if status:
             if status == -2:
                 raise ValueError("stream state belongs to a classifier with different n or DOFs")
@@ -160,16 +168,23 @@ class Classifier:
     # ------------------------------------------------------------------ lookups (for tests)
     def time_set(self, dof: int, x: float) -> np.ndarray:
         """Bool (B,): the time bins where DOF ``dof`` takes x ± ε in the sampled mixture space."""
-        out = np.zeros(self._words, dtype=np.uint64)
-        kernels.time_set(self.tables.par, self.tables.bits, int(dof), float(x), out)
-        return unpack_bins(out, self.time_bins)
+        out = np.zeros((1, 1, self._words), dtype=np.uint64)
+        kernels.time_set(self.tables.par, self.tables.bits, self._dof(dof), float(x), out)
+        return unpack_bins(out[0, 0], self.time_bins)
 
     def log_mass(self, dof: int, x: float, bins: np.ndarray) -> float:
         """log P(x ± ε | C, time in ``bins``) for DOF ``dof`` (bool (B,)); log(ε/2π) if empty."""
-        return float(kernels.log_mass_of(self.tables.par, self.tables.prefix, int(dof), float(x),
-                                         pack_bins(bins)))
+        if len(bins) != self.time_bins:
+            raise ValueError(f"bins must have {self.time_bins} entries, got {len(bins)}")
+        return float(kernels.log_mass_of(self.tables.par, self.tables.prefix, self._dof(dof), float(x),
+                                         pack_bins(bins).reshape(1, 1, -1)))
 
     # ----------------------------------------------------------------------------- helpers
+    def _dof(self, dof: int) -> int:
+        if not 0 <= int(dof) < self._j:
+            raise IndexError(f"DOF index {dof} out of range for {self._j} DOFs")
+        return int(dof)
+
     def _as_frame(self, frame) -> np.ndarray:
         try:
             arr = np.ascontiguousarray(frame, dtype=np.float64)

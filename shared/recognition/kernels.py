@@ -1,10 +1,10 @@
 """The compiled §V classifier: per-frame features, the chain rule over a window, the phase.
 
 One code path serves both APIs: :func:`push_frame` adds one frame to a stream's ring buffer and
-evaluates the window ending at it; :func:`push_frames` loops it over a recording inside numba.
+evaluates the window ending at it; :func:`push_frames` runs the same ``_push`` over a recording.
 
-Chain-rule order (documented in docs/recognition.md): frames oldest → newest, and within a
-frame the DOFs in the primitive's order, so variable (i, d) is conditioned on
+Chain-rule order (see docs/recognition.md): frames oldest → newest, and within a frame the DOFs
+in the primitive's order, so variable (i, d) is conditioned on
 
 * the same-time variables (i, d' < d): the time bins where each of their values occurs;
 * every variable of the earlier frames i' < i: [q_min, 1] from the first bin where its value
@@ -12,13 +12,16 @@ frame the DOFs in the primitive's order, so variable (i, d) is conditioned on
 
 the conditioning sets are intersected; an empty intersection gives the uniform over [−2π, 2π].
 
-Ring-buffer state (per stream, owned by StreamState):
+Ring-buffer state (per stream, owned by StreamState), n slots plus a scratch slot n:
 
-* ``rset`` uint64 (n + 1, j + 1, W): per slot the prefix intersections A_d = ∩_{d' < d} T_d'
-  (A_0 = all bins, A_j = all DOFs); slot n is scratch for the newest frame's T_d.
+* ``rset`` uint64 (n + 1, j + 1 + VOTE_PLANES, W): per slot the prefix intersections
+  A_d = ∩_{d' < d} T_d' (A_0 = all bins, A_j = all DOFs). In slot n: rows 0..j−1 the newest
+  frame's time sets T_d, row j a temporary set, rows j + 1… the bit-sliced phase vote.
 * ``rf`` float64 (n + 1, 4j + 6): per slot the clamped cell coordinates of x − ε and x + ε,
   log P(x | A_d) (no earlier-time constraint), first bin of A_d, and q = max_d first(T_d);
   row n holds [next slot, frames seen, log-likelihood ratio, probability, phase, window size].
+
+Sets are addressed as (array, slot, row) — never as views — see shared/recognition/bits.py.
 """
 
 from __future__ import annotations
@@ -28,20 +31,16 @@ import math
 import numba
 import numpy as np
 
-from numba.cpython.unsafe.numbers import trailing_zeros
-
 from shared.recognition.bits import (
     ONES,
-    ZERO,
     U1,
+    ZERO,
+    ctz,
     first_bit,
     is_empty,
     median_bit,
-    next_clear,
-    next_set,
     popcount,
-    popcount_set,
-    suffix_into,
+    suffix_word,
 )
 from shared.recognition.tables import (
     P_B,
@@ -52,6 +51,7 @@ from shared.recognition.tables import (
     P_LO,
     P_LOG_FLOOR,
     P_LOG_UNIFORM,
+    P_NBITS,
     P_PER_BIN,
     P_SPAN,
     P_W,
@@ -59,116 +59,61 @@ from shared.recognition.tables import (
 
 # Row-n fields of rf.
 M_HEAD, M_COUNT, M_LLR, M_PROB, M_PHASE, M_WINDOW = 0, 1, 2, 3, 4, 5
+#: Bit planes of the phase vote counter: up to 2**8 − 1 DOFs.
+VOTE_PLANES = 8
+MAX_DOFS = 2**VOTE_PLANES - 1
 
-_SIG_PUSH = "int64(float64[::1], int32[:, :, ::1], uint64[:, :, :, ::1], uint64[:, :, ::1], float64[:, ::1], float64[::1])"
-_SIG_BATCH = (
-    "int64(float64[::1], int32[:, :, ::1], uint64[:, :, :, ::1], uint64[:, :, ::1], float64[:, ::1],"
-    " float64[:, ::1], float64[:, ::1])"
-)
-
-
-@numba.njit(cache=True, inline="always")
-def time_set_into(par, bits, d, ulo, uhi, out):
-    """out = bins where DOF d has histogram mass in the clamped cell range (ulo, uhi)."""
-    cells = int(par[P_C])
-    span = int(par[P_SPAN])
-    for w in range(out.shape[0]):
-        out[w] = ZERO
-    if uhi <= ulo:
-        return
-    c0 = int(math.floor(ulo))
-    c1 = int(math.ceil(uhi)) - 1
-    if c1 > cells - 1:
-        c1 = cells - 1
-    if c1 - c0 + 1 >= span and c1 - c0 + 1 <= span + 1:
-        # The usual case (2s or 2s + 1 cells): one window word-set and the last cell's, which
-        # the window already contains when there are exactly 2s cells.
-        win = bits[1, d, c0]
-        last = bits[0, d, c1]
-        for w in range(out.shape[0]):
-            out[w] = win[w] | last[w]
-        return
-    while c0 <= c1:
-        if c1 - c0 + 1 >= span:
-            src = bits[1, d, c0]  # union of `span` cells
-            c0 += span
-        else:
-            src = bits[0, d, c0]
-            c0 += 1
-        for w in range(out.shape[0]):
-            out[w] |= src[w]
+_JIT = dict(cache=True, error_model="numpy")
+_INLINE = dict(cache=True, inline="always", error_model="numpy")
+# push_frame returns (status, probability, log-likelihood ratio, phase, frames seen): a tuple of
+# scalars boxes faster than reading them back out of rf from Python. Four array arguments only
+# (parameters, tables, stream state, frame), because each costs dispatch time.
+_SIG_PUSH = "Tuple((int64, float64, float64, float64, int64))(float64[::1], uint64[::1], uint64[::1], float64[::1])"
+_SIG_BATCH = "int64(float64[::1], uint64[::1], uint64[::1], float64[:, ::1], float64[:, ::1])"
 
 
-@numba.njit(cache=True, inline="always")
-def log_mass(par, prefix, d, s, ulo, uhi):
-    """log of the histogram mass of DOF d in cells (ulo, uhi) over the samples of the bins in s.
+def state_shapes(n: int, j: int, words: int) -> tuple[tuple[int, int, int], tuple[int, int]]:
+    """Shapes of (rset, rf) for a stream of window n over j DOFs; both live in one uint64
+    buffer of ``state_size`` words (rset first, then rf as float64)."""
+    return (n + 1, j + 1 + VOTE_PLANES, words), (n + 1, 4 * j + 6)
 
-    s must be non-empty. The count over a run of bins [b, e) is row e minus row b of the 2-D
-    prefix sum, so the total is Σ over run ends − Σ over run starts: both are read straight off
-    bit masks, without pairing runs. Integer counts are summed exactly; only the two fractional
-    edge cells are scaled, so "no sample in range" gives exactly 0 (→ the floor).
-    """
+
+def state_size(n: int, j: int, words: int) -> int:
+    (a, b, c), (d, e) = state_shapes(n, j, words)
+    return a * b * c + d * e
+
+
+@numba.njit(**_INLINE)
+def _tables(par, tab):
+    """(prefix, bits) views of the packed table buffer."""
+    j = int(par[P_J])
+    nb = int(par[P_B])
     nw = int(par[P_W])
     cells = int(par[P_C])
-    if uhi <= ulo:
-        return par[P_LOG_FLOOR]
-    fl = int(ulo)
-    if fl > cells - 1:
-        fl = cells - 1
-    fh = int(uhi)
-    if fh > cells - 1:
-        fh = cells - 1
-    p = prefix[d]
-    il = 0
-    cl = 0
-    ih = 0
-    ch = 0
-    nbins = 0
-    for w in range(nw):
-        x = s[w]
-        if x == ZERO:
-            continue
-        nbins += popcount(x)
-        carry_in = (s[w - 1] >> np.uint64(63)) if w > 0 else ZERO
-        carry_out = (s[w + 1] << np.uint64(63)) if w + 1 < nw else ZERO
-        starts = x & ~((x << U1) | carry_in)  # first bin of each run
-        ends = x & ~((x >> U1) | carry_out)  # last bin of each run
-        base = w << 6
-        while starts != ZERO:
-            r = base + int(trailing_zeros(starts))
-            a0 = np.int64(p[r, fl])
-            b0 = np.int64(p[r, fh])
-            il -= a0
-            cl -= np.int64(p[r, fl + 1]) - a0
-            ih -= b0
-            ch -= np.int64(p[r, fh + 1]) - b0
-            starts &= starts - U1
-        while ends != ZERO:
-            r = base + int(trailing_zeros(ends)) + 1
-            a0 = np.int64(p[r, fl])
-            b0 = np.int64(p[r, fh])
-            il += a0
-            cl += np.int64(p[r, fl + 1]) - a0
-            ih += b0
-            ch += np.int64(p[r, fh + 1]) - b0
-            ends &= ends - U1
-    count = float(ih - il) + (frh_of(uhi, fh) * ch - frl_of(ulo, fl) * cl)
-    if count <= 0.0:
-        return par[P_LOG_FLOOR]
-    return math.log(count / (nbins * par[P_PER_BIN]))
+    nbits = int(par[P_NBITS])
+    bits = tab[:nbits].reshape((2, j, cells, nw))
+    prefix = tab[nbits:].view(np.int32)[: j * (nb + 1) * (cells + 1)].reshape((j, nb + 1, cells + 1))
+    return prefix, bits
 
 
-@numba.njit(cache=True, inline="always")
-def frl_of(ulo, fl):
-    return ulo - fl
+@numba.njit(**_INLINE)
+def _state(par, buf):
+    """(rset, rf, ok) views of a stream's state buffer; ok is False if its size does not fit."""
+    j = int(par[P_J])
+    nw = int(par[P_W])
+    rows = j + 1 + VOTE_PLANES
+    cols = 4 * j + 6
+    per_slot = rows * nw + cols
+    slots = buf.shape[0] // per_slot
+    ok = slots >= 2 and slots * per_slot == buf.shape[0]
+    if not ok:
+        slots = 0
+    rset = buf[: slots * rows * nw].reshape((slots, rows, nw))
+    rf = buf[slots * rows * nw: slots * per_slot].view(np.float64).reshape((slots, cols))
+    return rset, rf, ok
 
 
-@numba.njit(cache=True, inline="always")
-def frh_of(uhi, fh):
-    return uhi - fh
-
-
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_INLINE)
 def cell_range(par, d, x):
     """Clamped cell coordinates of x − ε and x + ε for DOF d."""
     cells = par[P_C]
@@ -182,96 +127,185 @@ def cell_range(par, d, x):
     return ulo, uhi
 
 
-@numba.njit(cache=True)
-def _phase_bin(par, rset, slot, scratch, q, nb):
-    """Bin most consistent with the newest frame: median of ∩_d T_d (∩ [q, 1] if non-empty);
-    if the DOFs never agree, the median of the bins where most DOFs' values occur."""
-    j = int(par[P_J])
-    nw = int(par[P_W])
-    inter = rset[slot, j]
-    tmp = scratch[j]
-    if q > 0 and q < nb:
-        suffix_into(tmp, q)
+@numba.njit(**_INLINE)
+def time_set_into(par, bits, d, ulo, uhi, dst, k, r):
+    """dst[k, r] = bins where DOF d has histogram mass in the clamped cell range (ulo, uhi)."""
+    cells = int(par[P_C])
+    span = int(par[P_SPAN])
+    nw = dst.shape[2]
+    for w in range(nw):
+        dst[k, r, w] = ZERO
+    if uhi <= ulo:
+        return
+    c0 = int(math.floor(ulo))
+    c1 = int(math.ceil(uhi)) - 1
+    if c1 > cells - 1:
+        c1 = cells - 1
+    ncell = c1 - c0 + 1
+    if ncell == span or ncell == span + 1:
+        # The usual case (2s or 2s + 1 cells): the window union from c0 and the last cell's set,
+        # which the window already contains when there are exactly 2s cells.
         for w in range(nw):
-            tmp[w] &= inter[w]
-        if not is_empty(tmp):
-            return median_bit(tmp, nb)
-    if not is_empty(inter):
-        return median_bit(inter, nb)
-    # Vote: per bin, the number of DOFs whose value occurs there, kept bit-sliced (plane p holds
-    # bit p of every bin's count), so adding a set is a ripple-carry over a few words.
+            dst[k, r, w] = bits[1, d, c0, w] | bits[0, d, c1, w]
+        return
+    while c0 <= c1:  # near the table edges after clamping
+        if c1 - c0 + 1 >= span:
+            for w in range(nw):
+                dst[k, r, w] |= bits[1, d, c0, w]
+            c0 += span
+        else:
+            for w in range(nw):
+                dst[k, r, w] |= bits[0, d, c0, w]
+            c0 += 1
+
+
+@numba.njit(**_INLINE)
+def log_mass(par, prefix, d, s, k, r, ulo, uhi):
+    """log of the histogram mass of DOF d in cells (ulo, uhi) over the samples of the bins in
+    the non-empty set s[k, r].
+
+    The count over a run of bins [b, e) is row e minus row b of the 2-D prefix sum, so the total
+    is Σ over run ends − Σ over run starts, both read straight off bit masks. Integer counts are
+    summed exactly; only the two fractional edge cells are scaled, so "no sample in range" is
+    exactly 0 (→ the floor).
+    """
+    nw = s.shape[2]
+    cells = prefix.shape[2] - 1
+    if uhi <= ulo:
+        return par[P_LOG_FLOOR]
+    fl = min(int(ulo), cells - 1)
+    fh = min(int(uhi), cells - 1)
+    il = 0
+    cl = 0
+    ih = 0
+    ch = 0
+    nbins = 0
+    prev = ZERO
+    for w in range(nw):
+        x = s[k, r, w]
+        nxt = s[k, r, w + 1] if w + 1 < nw else ZERO
+        nbins += popcount(x)
+        starts = x & ~((x << U1) | (prev >> np.uint64(63)))  # first bin of each run
+        ends = x & ~((x >> U1) | (nxt << np.uint64(63)))  # last bin of each run
+        prev = x
+        base = w << 6
+        while starts != ZERO:
+            b = base + ctz(starts)
+            a0 = np.int64(prefix[d, b, fl])
+            b0 = np.int64(prefix[d, b, fh])
+            il -= a0
+            cl -= np.int64(prefix[d, b, fl + 1]) - a0
+            ih -= b0
+            ch -= np.int64(prefix[d, b, fh + 1]) - b0
+            starts &= starts - U1
+        while ends != ZERO:
+            e = base + ctz(ends) + 1
+            a0 = np.int64(prefix[d, e, fl])
+            b0 = np.int64(prefix[d, e, fh])
+            il += a0
+            cl += np.int64(prefix[d, e, fl + 1]) - a0
+            ih += b0
+            ch += np.int64(prefix[d, e, fh + 1]) - b0
+            ends &= ends - U1
+    count = float(ih - il) + ((uhi - fh) * ch - (ulo - fl) * cl)
+    if count <= 0.0:
+        return par[P_LOG_FLOOR]
+    return math.log(count / (nbins * par[P_PER_BIN]))
+
+
+@numba.njit(**_INLINE)
+def _phase_bin(par, rset, slot, q, nb):
+    """Bin most consistent with the newest frame: median of ∩_d T_d (∩ [q, 1] if non-empty);
+    if the DOFs never agree, the median of the bins where the most DOFs' values occur."""
+    j = int(par[P_J])
+    nw = rset.shape[2]
+    n = rset.shape[0] - 1
+    tmp = j  # scratch row of slot n
+    if q > 0 and q < nb:
+        for w in range(nw):
+            rset[n, tmp, w] = rset[slot, j, w] & suffix_word(w, q)
+        if not is_empty(rset, n, tmp):
+            return median_bit(rset, n, tmp, nb)
+    if not is_empty(rset, slot, j):
+        return median_bit(rset, slot, j, nb)
+    # Vote: per bin, the number of DOFs whose value occurs there, bit-sliced (plane p holds bit p
+    # of every bin's count), so adding a set is a ripple-carry over a few words.
     planes = 1
     while (1 << planes) <= j:
         planes += 1
-    cnt = np.zeros((planes, nw), dtype=np.uint64)
+    v0 = j + 1
+    for p in range(planes):
+        for w in range(nw):
+            rset[n, v0 + p, w] = ZERO
     for d in range(j):
         for w in range(nw):
-            carry = scratch[d, w]
+            carry = rset[n, d, w]
             p = 0
             while carry != ZERO and p < planes:
-                t = cnt[p, w] & carry
-                cnt[p, w] ^= carry
+                t = rset[n, v0 + p, w] & carry
+                rset[n, v0 + p, w] ^= carry
                 carry = t
                 p += 1
-    # Bins of maximal count: walk the planes from the top, keeping the candidates that have the
-    # bit whenever at least one candidate has it.
+    # Bins of maximal count: from the top plane down, keep the candidates having the bit
+    # whenever at least one candidate has it.
     for w in range(nw):
-        tmp[w] = ONES
+        rset[n, tmp, w] = ONES
     found = False
     for p in range(planes - 1, -1, -1):
         any_set = False
         for w in range(nw):
-            if tmp[w] & cnt[p, w]:
+            if rset[n, tmp, w] & rset[n, v0 + p, w]:
                 any_set = True
         if any_set:
             found = True
             for w in range(nw):
-                tmp[w] &= cnt[p, w]
+                rset[n, tmp, w] &= rset[n, v0 + p, w]
     if not found:
         return -1  # no DOF's value occurs anywhere
-    return median_bit(tmp, nb)
+    return median_bit(rset, n, tmp, nb)
 
 
-@numba.njit(cache=True)
-def _push(par, prefix, bits, rset, rf, frame):
-    """Add one frame to the ring and evaluate the window ending at it (results into rf[n])."""
+@numba.njit(**_INLINE)
+def _push(par, prefix, bits, rset, rf, frames, row):
+    """Add frames[row] to the ring and evaluate the window ending at it (results into rf[n])."""
     j = int(par[P_J])
     nb = int(par[P_B])
-    nw = int(par[P_W])
+    nw = rset.shape[2]
     lu = par[P_LOG_UNIFORM]
     n = rset.shape[0] - 1
     k = int(rf[n, M_HEAD])
     count = int(rf[n, M_COUNT]) + 1
-    a = rset[k]
-    scratch = rset[n]
-    for w in range(nw):
-        a[0, w] = ONES
-    # Three passes rather than one, so the table loads of different DOFs are independent and
-    # the CPU keeps many in flight (one pass chains every DOF's loads on the previous DOF's set).
+    # Three passes rather than one, so the table loads of different DOFs are independent.
     for d in range(j):
-        ulo, uhi = cell_range(par, d, frame[d])
+        ulo, uhi = cell_range(par, d, frames[row, d])
         rf[k, d] = ulo
         rf[k, j + d] = uhi
-        time_set_into(par, bits, d, ulo, uhi, scratch[d])
+        time_set_into(par, bits, d, ulo, uhi, rset, n, d)  # T_d into the scratch slot
     q = 0
+    for w in range(nw):
+        rset[k, 0, w] = ONES
     for d in range(j):
-        t = scratch[d]
-        ft = first_bit(t, nb)
+        ft = first_bit(rset, n, d, nb)
         if ft > q:
             q = ft
-        rf[k, 3 * j + d] = first_bit(a[d], nb)
+        rf[k, 3 * j + d] = first_bit(rset, k, d, nb)
         for w in range(nw):
-            a[d + 1, w] = a[d, w] & t[w]
+            rset[k, d + 1, w] = rset[k, d, w] & rset[n, d, w]
     rf[k, 4 * j] = q
     for d in range(j):
-        rf[k, 2 * j + d] = lu if rf[k, 3 * j + d] >= nb else log_mass(par, prefix, d, a[d], rf[k, d], rf[k, j + d])
+        if rf[k, 3 * j + d] >= nb:
+            rf[k, 2 * j + d] = lu
+        else:
+            rf[k, 2 * j + d] = log_mass(par, prefix, d, rset, k, d, rf[k, d], rf[k, j + d])
 
     m = count if count < n else n
-    tmp = scratch[j]
+    tmp = j  # scratch row of slot n
     ll = 0.0
     qq = 0  # earlier-time constraint [qq, 1]; 0 = none, nb = empty
     for i in range(m):
-        slot = (k - (m - 1) + i) % n
+        slot = k - (m - 1) + i
+        if slot < 0:
+            slot += n
         if qq <= 0:
             for d in range(j):
                 ll += rf[slot, 2 * j + d]
@@ -283,14 +317,12 @@ def _push(par, prefix, bits, rset, rf, frame):
                 if fa >= nb or qq <= fa:  # A_d already lies in [qq, 1] (or is empty)
                     ll += rf[slot, 2 * j + d]
                 else:
-                    suffix_into(tmp, qq)
-                    src = rset[slot, d]
                     for w in range(nw):
-                        tmp[w] &= src[w]
-                    if is_empty(tmp):
+                        rset[n, tmp, w] = rset[slot, d, w] & suffix_word(w, qq)
+                    if is_empty(rset, n, tmp):
                         ll += lu
                     else:
-                        ll += log_mass(par, prefix, d, tmp, rf[slot, d], rf[slot, j + d])
+                        ll += log_mass(par, prefix, d, rset, n, tmp, rf[slot, d], rf[slot, j + d])
         if i < m - 1:
             qs = int(rf[slot, 4 * j])
             if qs > qq:
@@ -299,10 +331,10 @@ def _push(par, prefix, bits, rset, rf, frame):
     if llr >= 0.0:
         prob = 1.0 / (1.0 + math.exp(-llr))
     else:
-        e = math.exp(llr)
-        prob = e / (1.0 + e)
-    pb = _phase_bin(par, rset, k, scratch, qq, nb)
-    rf[n, M_HEAD] = (k + 1) % n
+        ex = math.exp(llr)
+        prob = ex / (1.0 + ex)
+    pb = _phase_bin(par, rset, k, qq, nb)
+    rf[n, M_HEAD] = k + 1 if k + 1 < n else 0
     rf[n, M_COUNT] = count
     rf[n, M_LLR] = llr
     rf[n, M_PROB] = prob
@@ -310,65 +342,66 @@ def _push(par, prefix, bits, rset, rf, frame):
     rf[n, M_WINDOW] = m
 
 
-@numba.njit(cache=True)
-def _state_fits(par, rset, rf):
-    j = int(par[P_J])
-    return (rset.shape[0] >= 2 and rset.shape[1] == j + 1 and rset.shape[2] == int(par[P_W])
-            and rf.shape[0] == rset.shape[0] and rf.shape[1] >= 4 * j + 6)
+@numba.njit(_SIG_PUSH, **_JIT)
+def push_frame(par, tab, state, frame):
+    """One frame (j,) into the stream → (status, probability, llr, phase, frames seen).
 
-
-@numba.njit(_SIG_PUSH, cache=True)
-def push_frame(par, prefix, bits, rset, rf, frame):
-    """One frame (j,) into the stream. Returns 0, −1 for a wrong width, −2 for a state of another
-    shape (it would be written out of bounds), or 1 + the first non-finite column."""
-    j = int(par[P_J])
-    if not _state_fits(par, rset, rf):
-        return -2
-    if frame.shape[0] != j:
-        return -1
-    for d in range(j):
-        if not math.isfinite(frame[d]):
-            return d + 1
-    _push(par, prefix, bits, rset, rf, frame)
-    return 0
-
-
-@numba.njit(_SIG_BATCH, cache=True)
-def push_frames(par, prefix, bits, rset, rf, frames, out):
-    """Frames (T, j) into the stream, results (T, 3) = [llr, probability, phase] per frame.
-
-    Returns 0, −1 for a wrong width, or 1 + the flat index of the first non-finite value; the
-    stream is untouched unless every frame is valid.
+    status is 0, −1 for a wrong width, −2 for a state of another shape (it would be written out
+    of bounds), or 1 + the first non-finite column; the stream is untouched unless it is 0.
     """
     j = int(par[P_J])
+    rset, rf, ok = _state(par, state)
+    if not ok:
+        return -2, 0.0, 0.0, 0.0, 0
+    if frame.shape[0] != j:
+        return -1, 0.0, 0.0, 0.0, 0
+    for d in range(j):
+        if not math.isfinite(frame[d]):
+            return d + 1, 0.0, 0.0, 0.0, 0
+    prefix, bits = _tables(par, tab)
+    _push(par, prefix, bits, rset, rf, frame.reshape((1, j)), 0)
     n = rset.shape[0] - 1
-    if not _state_fits(par, rset, rf):
+    return 0, rf[n, M_PROB], rf[n, M_LLR], rf[n, M_PHASE], int(rf[n, M_COUNT])
+
+
+@numba.njit(_SIG_BATCH, **_JIT)
+def push_frames(par, tab, state, frames, out):
+    """Frames (T, j) into the stream, results (T, 3) = [llr, probability, phase] per frame.
+
+    Returns 0, −1 for a wrong width, −2 for a state of another shape, or 1 + the flat index of
+    the first non-finite value; the stream is untouched unless every frame is valid.
+    """
+    j = int(par[P_J])
+    rset, rf, ok = _state(par, state)
+    if not ok:
         return -2
+    n = rset.shape[0] - 1
     if frames.shape[1] != j or out.shape[0] != frames.shape[0] or out.shape[1] != 3:
         return -1
     for r in range(frames.shape[0]):
         for d in range(j):
             if not math.isfinite(frames[r, d]):
                 return r * j + d + 1
+    prefix, bits = _tables(par, tab)
     for r in range(frames.shape[0]):
-        _push(par, prefix, bits, rset, rf, frames[r])
+        _push(par, prefix, bits, rset, rf, frames, r)
         out[r, 0] = rf[n, M_LLR]
         out[r, 1] = rf[n, M_PROB]
         out[r, 2] = rf[n, M_PHASE]
     return 0
 
 
-@numba.njit(cache=True)
+@numba.njit(**_JIT)
 def time_set(par, bits, d, x, out):
-    """Public helper: out = T_d(x), the bins where DOF d takes x ± ε."""
+    """Public helper: out (1, 1, W) = T_d(x), the bins where DOF d takes x ± ε."""
     ulo, uhi = cell_range(par, d, x)
-    time_set_into(par, bits, d, ulo, uhi, out)
+    time_set_into(par, bits, d, ulo, uhi, out, 0, 0)
 
 
-@numba.njit(cache=True)
+@numba.njit(**_JIT)
 def log_mass_of(par, prefix, d, x, s):
-    """Public helper: log P(x ± ε | bins s) for DOF d; the uniform's log if s is empty."""
-    if is_empty(s):
+    """Public helper: log P(x ± ε | bins s (1, 1, W)) for DOF d; the uniform's log if s is empty."""
+    if is_empty(s, 0, 0):
         return par[P_LOG_UNIFORM]
     ulo, uhi = cell_range(par, d, x)
-    return log_mass(par, prefix, d, s, ulo, uhi)
+    return log_mass(par, prefix, d, s, 0, 0, ulo, uhi)

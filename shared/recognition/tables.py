@@ -39,7 +39,7 @@ TABLE_FORMAT = 1
 DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[2] / ".cache" / "recognition"
 
 # Layout of the float64 parameter vector handed to the kernels (one cheap argument).
-P_J, P_B, P_W, P_C, P_SPAN, P_INV_W, P_EPS, P_LOG_UNIFORM, P_PER_BIN, P_LOG_FLOOR = range(10)
+P_J, P_B, P_W, P_C, P_SPAN, P_INV_W, P_EPS, P_LOG_UNIFORM, P_PER_BIN, P_LOG_FLOOR, P_NBITS = range(11)
 P_LO = 16  # lo[d] for d in range(j) starts here
 
 #: log of the smallest positive double: a zero histogram mass is rounded up to it so that
@@ -68,9 +68,23 @@ class Tables:
     par: np.ndarray  # float64 parameter vector, layout P_*
     build_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        # One uint64 buffer holds bits then prefix (as int32 pairs), and the two arrays become
+        # views of it: the kernels take (par, tab), two arguments instead of three, which is a
+        # measurable share of an incremental call's dispatch cost.
+        nbits = self.bits.size
+        nprefix = self.prefix.size
+        tab = np.zeros(nbits + (nprefix + 1) // 2, dtype=np.uint64)
+        tab[:nbits] = self.bits.ravel()
+        tab[nbits:].view(np.int32)[:nprefix] = self.prefix.ravel()
+        self.tab = tab
+        self.bits = tab[:nbits].reshape(self.bits.shape)
+        self.prefix = tab[nbits:].view(np.int32)[:nprefix].reshape(self.prefix.shape)
+        self.par[P_NBITS] = nbits
+
     @property
     def nbytes(self) -> int:
-        return int(self.prefix.nbytes + self.bits.nbytes + self.par.nbytes)
+        return int(self.tab.nbytes + self.par.nbytes)
 
     @property
     def per_bin(self) -> int:
@@ -169,7 +183,8 @@ def _save(path: Path, tables: Tables) -> None:
     meta = json.dumps({"key": tables.key, "dofs": tables.dofs, "build_s": tables.build_s})
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
-        np.savez(fh, meta=np.array(meta), lo=tables.lo, prefix=tables.prefix, bits=tables.bits, par=tables.par)
+        np.savez(fh, meta=np.array(meta), lo=tables.lo, prefix=np.ascontiguousarray(tables.prefix),
+                 bits=np.ascontiguousarray(tables.bits), par=tables.par)
     os.replace(tmp, path)
 
 
