@@ -267,3 +267,89 @@ def test_a_state_of_another_classifier_is_refused(cache):
         big.push(small.new_stream(), np.zeros(3))
     with pytest.raises(ValueError, match="different n or DOFs"):
         big.batch(np.zeros((4, 3)), state=small.new_stream())
+
+
+def test_short_windows_use_the_frames_available(cache):
+    prim = synthetic_primitive("p", 3, seed=17)
+    frames = performance(prim, prim.exemplar_adverbs[3], 12)[3:6]
+    r1 = Classifier(prim, n=1, cache_dir=cache, **SMALL).batch(frames[:1])
+    r2 = Classifier(prim, n=2, cache_dir=cache, **SMALL).batch(frames[:2])
+    r4 = Classifier(prim, n=4, cache_dir=cache, **SMALL).batch(frames)
+    assert r4.log_likelihood_ratio[0] == r1.log_likelihood_ratio[0]
+    assert r4.log_likelihood_ratio[1] == r2.log_likelihood_ratio[1]
+
+
+# ------------------------------------------------------------------------ tables and sampling
+def test_mixture_samples_are_the_primitive_trajectories(cache):
+    prim = synthetic_primitive("p", 4, seed=18)
+    settings = SamplingSettings(mix_samples=20, time_bins=64, samples_per_bin=2, seed=3)
+    points, t, values = sample_mixture_space(prim, settings)
+    assert points.shape == (20, 3) and t.shape == (128,) and values.shape == (20, 128, 4)
+    np.testing.assert_array_equal(points[:9], prim.exemplar_adverbs)  # exemplars always included
+    lo, hi = prim.exemplar_adverbs.min(axis=0), prim.exemplar_adverbs.max(axis=0)
+    assert ((points >= lo) & (points <= hi)).all()
+    for i in (0, 5, 13, 19):
+        np.testing.assert_allclose(values[i], prim.trajectory(points[i], t), atol=1e-12)
+    again, _, _ = sample_mixture_space(prim, settings)
+    np.testing.assert_array_equal(again, points)  # seeded
+    other, _, _ = sample_mixture_space(prim, SamplingSettings(mix_samples=20, time_bins=64, samples_per_bin=2, seed=4))
+    assert not np.array_equal(other[9:], points[9:])
+
+
+def test_tables_are_cached_by_content_hash(cache, caplog):
+    prim = synthetic_primitive("p", 3, seed=19)
+    first = Classifier(prim, n=2, cache_dir=cache, **SMALL)
+    assert not first.tables_loaded and first.table_info()["build_s"] > 0
+    files = list(cache.glob("p-*.npz"))
+    assert len(files) == 1
+    second = Classifier(prim, n=2, cache_dir=cache, **SMALL)
+    assert second.tables_loaded
+    frames = performance(prim, prim.exemplar_adverbs[2], 30)
+    np.testing.assert_array_equal(first.batch(frames).log_likelihood_ratio, second.batch(frames).log_likelihood_ratio)
+    # Another ε or another primitive file content gets its own tables.
+    Classifier(prim, n=2, epsilon_deg=1.0, cache_dir=cache, **SMALL)
+    Classifier(synthetic_primitive("p", 3, seed=20), n=2, cache_dir=cache, **SMALL)
+    assert len(list(cache.glob("p-*.npz"))) == 3
+    # A corrupt cache file is rebuilt, not trusted.
+    files[0].write_bytes(b"not a table")
+    with caplog.at_level("WARNING"):
+        third = Classifier(prim, n=2, cache_dir=cache, **SMALL)
+    assert not third.tables_loaded and "unusable" in caplog.text
+    np.testing.assert_array_equal(third.batch(frames).log_likelihood_ratio, first.batch(frames).log_likelihood_ratio)
+    assert Classifier(prim, n=2, cache_dir=cache, **SMALL).tables_loaded
+
+
+# ------------------------------------------------------------------ the authored primitives
+PRIMITIVES = Path(__file__).resolve().parents[2] / "models" / "primitives"
+STRIKES = ("jab", "hook", "elbow", "shield", "uppercut")
+
+
+@pytest.fixture(scope="module")
+def strikes(tmp_path_factory) -> dict[str, Classifier]:
+    cache = tmp_path_factory.mktemp("rc-strikes")
+    return {name: Classifier(Primitive.load(PRIMITIVES / f"{name}.json"), n=2, cache_dir=cache) for name in STRIKES}
+
+
+def test_authored_primitives_recognize_their_own_movements(strikes):
+    rng = np.random.default_rng(41)
+    for name, clf in strikes.items():
+        prim = clf.primitive
+        moves = [performance(prim, p, 100) for p in prim.exemplar_adverbs]
+        moves += [performance(prim, random_adverbs(prim, rng), int(rng.integers(60, 140))) for _ in range(10)]
+        rate = float(np.mean(np.concatenate([clf.batch(m).decision for m in moves])))
+        assert rate >= 0.99, (name, rate)
+
+
+def test_authored_primitives_mostly_reject_each_other(strikes):
+    # Strikes over the same arm's DOFs all leave from and return to the guard posture, so the
+    # frames near the start and end are shared: measured ~10-15 % accepted, the rest rejected.
+    rng = np.random.default_rng(42)
+    rates = {}
+    for name, clf in strikes.items():
+        for other_name, other in strikes.items():
+            if other_name == name or other.dofs != clf.dofs:
+                continue
+            frames = np.vstack([performance(other.primitive, random_adverbs(other.primitive, rng), 100) for _ in range(5)])
+            rates[(name, other_name)] = float(clf.batch(frames).decision.mean())
+    assert len(rates) >= 6
+    assert max(rates.values()) <= 0.25, rates
