@@ -114,14 +114,6 @@ class Recorder(Service):
                             rotate_seconds=cfg.rotate_seconds, compression=cfg.compression, metadata=meta)
             self.writer = McapWriterThread(sink)
             self.writer.start()
-        if cfg.rerun_enabled:
-            from shared.recording.rerun_log import RerunThread  # rerun loads only when asked for
-
-            self.rerun = RerunThread.from_config(cfg, self.started_wall, self.log)
-            if self.writer is not None:
-                writer_queue = self.writer.queue
-                self.rerun.behind = lambda: len(writer_queue) > MCAP_BEHIND
-            self.rerun.start()
         self._warn_overlaps(cfg.keys)
         for key in cfg.keys:
             sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(cfg.queue_capacity))
@@ -131,6 +123,16 @@ class Recorder(Service):
             self.liveliness_sub = self.session.liveliness().declare_subscriber(
                 "service/**", zenoh.handlers.FifoChannel(10_000), history=True)
             self.liveliness_handler = self.liveliness_sub.handler
+        # Rerun (model, primitives, sinks) takes seconds to set up; the subscriptions above already
+        # buffer everything in their FIFOs meanwhile, so both outputs get it all.
+        if cfg.rerun_enabled:
+            from shared.recording.rerun_log import RerunThread  # rerun loads only when asked for
+
+            self.rerun = RerunThread.from_config(cfg, self.started_wall, self.log)
+            if self.writer is not None:
+                writer_queue = self.writer.queue
+                self.rerun.behind = lambda: len(writer_queue) > MCAP_BEHIND
+            self.rerun.start()
         self.log.info("recording %s into %s", ", ".join(cfg.keys),
                       ", ".join(str(x) for x in (self.writer.sink.path if self.writer else None,
                                                  cfg.rrd, cfg.rerun_connect) if x) or "Rerun (serve)")

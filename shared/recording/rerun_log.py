@@ -283,6 +283,7 @@ class RerunLogger:
 
     def _joint_state(self, topic: str, js: JointState, log_ns: int) -> None:
         src, stream = topic.split("/")[:2]
+        self._stream_known(src, stream)
         self._time(log_ns, src, js.stamp)
         base = f"{src}/{stream}"
         if self.geoms is not None:
@@ -363,10 +364,13 @@ class RerunThread(threading.Thread):
         primitives = {name: dofs for name, (dofs, _) in info.items()}
         if not primitives:
             service_log.warning("no primitive files in %s: no per-primitive joint plots", cfg.primitives)
-        logger = RerunLogger(rec, robot_id=cfg.robot, primitives=primitives,
-                             effectors={name: eff for name, (_, eff) in info.items()},
-                             extra_dofs=cfg.plot_dofs, robot_model=model if model.is_file() else None,
-                             robot_hz=cfg.rerun_robot_hz)
+        kwargs = dict(robot_id=cfg.robot, primitives=primitives, effectors={n: e for n, (_, e) in info.items()},
+                      extra_dofs=cfg.plot_dofs, robot_hz=cfg.rerun_robot_hz)
+        try:
+            logger = RerunLogger(rec, robot_model=model if model.is_file() else None, **kwargs)
+        except Exception as exc:  # a model that does not compile: record anyway, without the 3D robot
+            service_log.warning("cannot load robot model %s (%s): no 3D robot in Rerun", model, exc)
+            logger = RerunLogger(rec, robot_model=None, **kwargs)
         rec.send_blueprint(logger.blueprint())
         if cfg.rerun_serve:
             service_log.info("Rerun gRPC server on %s:%d (rerun rerun+http://%s:%d/proxy)", cfg.rerun_bind,
@@ -404,8 +408,14 @@ class RerunThread(threading.Thread):
     def finish(self, timeout: float = 60.0) -> None:
         self._stopping.set()
         self.join(timeout)
-        self.logger.rec.flush()
-        self.logger.rec.disconnect()  # finishes the .rrd (footer) and closes viewer connections
+        try:
+            self.logger.rec.flush(timeout_sec=10.0)
+        except Exception as exc:  # an unreachable viewer must not turn a clean stop into a failure
+            log.warning("Rerun: could not flush every sink: %s", exc)
+        try:
+            self.logger.rec.disconnect()  # finishes the .rrd (footer) and closes viewer connections
+        except Exception as exc:
+            log.warning("Rerun: disconnect failed: %s", exc)
 
 
 def rrd_throughput(path: str | Path, n: int = 20_000) -> dict:

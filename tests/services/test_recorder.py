@@ -213,9 +213,11 @@ def test_live_viewer_and_loopback_server(router, bus, spawn, tmp_path):
                     "--rerun-serve", "--rerun-port", str(serve_port))
         pub = bus.declare_publisher(keys.events("ares"), congestion_control=zenoh.CongestionControl.BLOCK)
         assert wait_subscribed(pub), rec.output()
-        listening = [c.laddr for c in psutil.Process(rec.proc.pid).net_connections()
-                     if c.status == psutil.CONN_LISTEN and c.laddr.port == serve_port]
-        assert [a.ip for a in listening] == ["127.0.0.1"]  # loopback only by default
+        def listening() -> list[str]:
+            return [c.laddr.ip for c in psutil.Process(rec.proc.pid).net_connections()
+                    if c.status == psutil.CONN_LISTEN and c.laddr.port == serve_port]
+        assert wait_for(lambda: bool(listening()), 30), rec.output()  # Rerun starts after the subscriptions
+        assert listening() == ["127.0.0.1"]  # loopback only by default
         pub.put(encode_message(ControllerEvent(kind="rejected", id="x", primitive="jab", sim_time=0.5, code="out_of_range")))
         assert wait_for(lambda: stats.get("received") >= 1, 20)
         assert rec.terminate() == 0
