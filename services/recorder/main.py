@@ -13,9 +13,7 @@ from __future__ import annotations
 import json
 import platform
 import socket
-import threading
 import time
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict
 from importlib.metadata import PackageNotFoundError, version
@@ -24,7 +22,7 @@ import zenoh
 
 from services.recorder.config import RecorderConfig, expand
 from shared.config import load_config
-from shared.recording.mcap_sink import McapSink
+from shared.recording.mcap_sink import McapSink, McapWriterThread
 from shared.recording.topics import Decoded, Decoder
 from shared.service import Service
 
@@ -43,47 +41,6 @@ def versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[dist] = "not installed"
     return out
-
-
-class McapWriterThread(threading.Thread):
-    """Owns the McapSink: appends what the main thread decoded, closes chunks on time, finishes on stop."""
-
-    def __init__(self, sink: McapSink) -> None:
-        super().__init__(name="mcap-writer", daemon=True)
-        self.sink = sink
-        self.queue: deque[tuple[Decoded, int]] = deque()
-        self.wake = threading.Event()
-        self.stopping = threading.Event()
-        self.error: BaseException | None = None
-
-    def put(self, rec: Decoded, log_ns: int) -> None:
-        self.queue.append((rec, log_ns))
-
-    def run(self) -> None:
-        q, sink = self.queue, self.sink
-        try:
-            while True:
-                while q:
-                    rec, log_ns = q.popleft()
-                    sink.write(rec.topic, rec.schema, rec.data, log_ns=log_ns, publish_ns=rec.publish_ns,
-                               sequence=rec.sequence)
-                sink.tick()
-                if self.stopping.is_set() and not q:
-                    break
-                self.wake.wait(0.01)
-                self.wake.clear()
-        except BaseException as exc:  # disk full, permission lost: surfaced by the service
-            self.error = exc
-        finally:
-            try:
-                sink.close()
-            except BaseException as exc:
-                self.error = self.error or exc
-
-    def finish(self, timeout: float = 60.0) -> None:
-        self.stopping.set()
-        self.wake.set()
-        self.join(timeout)
 
 
 class Recorder(Service):
@@ -128,7 +85,8 @@ class Recorder(Service):
         if cfg.rerun_enabled:
             from shared.recording.rerun_log import RerunThread  # rerun loads only when asked for
 
-            self.rerun = RerunThread.from_config(cfg, self.started_wall, self.log)
+            rrd = expand(cfg.rrd, self.started_wall) if cfg.rrd else None
+            self.rerun = RerunThread.from_config(cfg, rrd, self.log)
             if self.writer is not None:
                 writer_queue = self.writer.queue
                 self.rerun.behind = lambda: len(writer_queue) > MCAP_BEHIND

@@ -11,13 +11,18 @@ Usage::
     sink.write("robot/ares/events", "ControllerEvent", data, log_ns=time.time_ns(), publish_ns=t_ns)
     sink.tick()        # now and then: closes a chunk older than chunk_seconds, rotates files
     sink.close()
+
+:class:`McapWriterThread` owns a sink in its own thread (zstd releases the GIL, so compression
+overlaps the producer's decoding): ``put()`` from the producer, ``finish()`` to drain and close.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +30,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from shared.recording.records import schema_bytes
+from shared.recording.topics import Decoded
 
 log = logging.getLogger(__name__)
 
@@ -196,3 +202,44 @@ class McapSink:
         """Write the last chunk and the summary; the file is complete and indexed."""
         if self._writer is not None:
             self._finish_file()
+
+
+class McapWriterThread(threading.Thread):
+    """Owns the McapSink: appends what the main thread decoded, closes chunks on time, finishes on stop."""
+
+    def __init__(self, sink: McapSink) -> None:
+        super().__init__(name="mcap-writer", daemon=True)
+        self.sink = sink
+        self.queue: deque[tuple[Decoded, int]] = deque()
+        self.wake = threading.Event()
+        self.stopping = threading.Event()
+        self.error: BaseException | None = None
+
+    def put(self, rec: Decoded, log_ns: int) -> None:
+        self.queue.append((rec, log_ns))
+
+    def run(self) -> None:
+        q, sink = self.queue, self.sink
+        try:
+            while True:
+                while q:
+                    rec, log_ns = q.popleft()
+                    sink.write(rec.topic, rec.schema, rec.data, log_ns=log_ns, publish_ns=rec.publish_ns,
+                               sequence=rec.sequence)
+                sink.tick()
+                if self.stopping.is_set() and not q:
+                    break
+                self.wake.wait(0.01)
+                self.wake.clear()
+        except BaseException as exc:  # disk full, permission lost: surfaced by the service
+            self.error = exc
+        finally:
+            try:
+                sink.close()
+            except BaseException as exc:
+                self.error = self.error or exc
+
+    def finish(self, timeout: float = 60.0) -> None:
+        self.stopping.set()
+        self.wake.set()
+        self.join(timeout)

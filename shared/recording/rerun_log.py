@@ -352,10 +352,9 @@ class RerunThread(threading.Thread):
         self.behind: Callable[[], bool] = lambda: False
 
     @classmethod
-    def from_config(cls, cfg, started_wall: float, service_log: logging.Logger) -> RerunThread:
-        from services.recorder.config import expand
-
-        rec = open_recording(rrd=expand(cfg.rrd, started_wall) if cfg.rrd else None, connect=cfg.rerun_connect,
+    def from_config(cls, cfg, rrd: str | None, service_log: logging.Logger) -> RerunThread:
+        """From a RecorderConfig (rerun_*, robot_model, primitives, plot_dofs); ``rrd`` already expanded."""
+        rec = open_recording(rrd=rrd, connect=cfg.rerun_connect,
                              serve=cfg.rerun_serve, bind=cfg.rerun_bind, port=cfg.rerun_port)
         model = resolve(cfg.robot_model)
         if not model.is_file():
@@ -421,14 +420,12 @@ class RerunThread(threading.Thread):
 def rrd_throughput(path: str | Path, n: int = 20_000) -> dict:
     """Messages/s the Rerun logger sustains into an .rrd (joint frames 1:1 with recognition results)."""
     from shared import ares
-    from shared.recording.topics import Decoder
 
     repo = Path(__file__).resolve().parents[2]
     rec = open_recording(rrd=str(path))
     logger = RerunLogger(rec, primitives=load_primitive_dofs(repo / "models" / "primitives"),
                          robot_model=repo / "models" / "robots" / "ares.xml")
     rec.send_blueprint(logger.blueprint())
-    dec = Decoder()
     items = []
     for i in range(n // 2):
         pos = np.sin(0.01 * i + np.arange(132) * 0.1)
@@ -437,7 +434,6 @@ def rrd_throughput(path: str | Path, n: int = 20_000) -> dict:
         items.append(Decoded("recognition/robot/ares/jab", "RecognitionResult", b"", 0, i, RecognitionResult(
             source="robot", stream="ares", primitive="jab", seq=i, stamp=0.01 * i, probability=0.5,
             log_likelihood_ratio=0.0, decision=False, phase=0.5, n=2, frames=i)))
-    del dec
     t0 = time.perf_counter()
     now = time.time_ns()
     for k, item in enumerate(items):
