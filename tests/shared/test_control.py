@@ -290,3 +290,26 @@ def test_clock_reset_preempts(robot, guard, primitives):
     back = ctl.tick(0.0, q)
     assert [(e.kind, e.id) for e in back.events] == [("preempted", "s")]
     assert "went back" in back.events[0].detail and ctl.active is None
+
+
+def test_inverse_dynamics_feedforward(robot, guard):
+    """At rest the (gravity-compensated) servo needs no offset; accelerating needs M q̈ / kp."""
+    import mujoco
+
+    from shared.control.feedforward import InverseDynamicsFeedforward
+
+    ff = InverseDynamicsFeedforward(robot)
+    q = guard.vector(ares.DOF_NAMES)
+    zero = np.zeros(ares.DOF_COUNT)
+    assert np.allclose(ff(q, zero, zero), q, atol=1e-9)
+    qdd = np.zeros(ares.DOF_COUNT)
+    qdd[robot.dof_index("l_elbow_z")] = 10.0
+    data = mujoco.MjData(ff.model)
+    data.qpos[robot.qpos_index] = q
+    mujoco.mj_forward(ff.model, data)
+    mass = np.zeros((ff.model.nv, ff.model.nv))
+    mujoco.mj_fullM(ff.model, data, mass)
+    expected = mass[np.ix_(robot.qvel_index, robot.qvel_index)] @ qdd
+    assert np.allclose(ff.torques(q, zero, qdd), expected, atol=1e-9)
+    u = ff(q, zero, qdd)
+    assert np.allclose((u - q) * ff.kp, expected, atol=1e-9)
