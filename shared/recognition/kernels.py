@@ -267,63 +267,156 @@ def _phase_bin(par, rset, slot, q, nb):
 
 @numba.njit(**_INLINE)
 def _push(par, prefix, bits, rset, rf, frames, row):
-    """Add frames[row] to the ring and evaluate the window ending at it (results into rf[n])."""
+    """Add frames[row] to the ring and evaluate the window ending at it (results into rf[n]).
+
+    Written out flat on purpose: every small helper that takes an array costs numba an atomic
+    reference-count increment and decrement per call, which measured as a quarter of the time.
+    """
     j = int(par[P_J])
     nb = int(par[P_B])
     nw = rset.shape[2]
     lu = par[P_LOG_UNIFORM]
+    floor = par[P_LOG_FLOOR]
+    per_bin = par[P_PER_BIN]
+    span = int(par[P_SPAN])
+    cells = prefix.shape[2] - 1
     n = rset.shape[0] - 1
     k = int(rf[n, M_HEAD])
     count = int(rf[n, M_COUNT]) + 1
-    # Three passes rather than one, so the table loads of different DOFs are independent.
+    # Pass 1: cell ranges and time sets T_d (into the scratch slot n); the table loads of
+    # different DOFs are independent, so the CPU overlaps them.
     for d in range(j):
         ulo, uhi = cell_range(par, d, frames[row, d])
         rf[k, d] = ulo
         rf[k, j + d] = uhi
-        time_set_into(par, bits, d, ulo, uhi, rset, n, d)  # T_d into the scratch slot
+        for w in range(nw):
+            rset[n, d, w] = ZERO
+        if uhi <= ulo:
+            continue
+        c0 = int(math.floor(ulo))
+        c1 = min(int(math.ceil(uhi)) - 1, cells - 1)
+        ncell = c1 - c0 + 1
+        if ncell == span or ncell == span + 1:
+            # Usual case (2s or 2s + 1 cells): the window union from c0 and the last cell's set,
+            # which the window already contains when there are exactly 2s cells.
+            for w in range(nw):
+                rset[n, d, w] = bits[1, d, c0, w] | bits[0, d, c1, w]
+        else:  # near the table edges after clamping
+            while c0 <= c1:
+                if c1 - c0 + 1 >= span:
+                    for w in range(nw):
+                        rset[n, d, w] |= bits[1, d, c0, w]
+                    c0 += span
+                else:
+                    for w in range(nw):
+                        rset[n, d, w] |= bits[0, d, c0, w]
+                    c0 += 1
+    # Pass 2: prefix intersections A_d, their first bins, and q = max_d first(T_d).
     q = 0
     for w in range(nw):
         rset[k, 0, w] = ONES
     for d in range(j):
-        ft = first_bit(rset, n, d, nb)
+        ft = nb
+        fa = nb
+        for w in range(nw):
+            if rset[n, d, w] != ZERO:
+                ft = (w << 6) + ctz(rset[n, d, w])
+                break
+        for w in range(nw):
+            if rset[k, d, w] != ZERO:
+                fa = (w << 6) + ctz(rset[k, d, w])
+                break
         if ft > q:
             q = ft
-        rf[k, 3 * j + d] = first_bit(rset, k, d, nb)
+        rf[k, 3 * j + d] = fa
         for w in range(nw):
             rset[k, d + 1, w] = rset[k, d, w] & rset[n, d, w]
     rf[k, 4 * j] = q
-    for d in range(j):
-        if rf[k, 3 * j + d] >= nb:
-            rf[k, 2 * j + d] = lu
-        else:
-            rf[k, 2 * j + d] = log_mass(par, prefix, d, rset, k, d, rf[k, d], rf[k, j + d])
 
+    # Pass 3: the log-probabilities. Position −1 is the new frame without an earlier-time
+    # constraint (stored in rf for the windows to come); positions 0..m−1 the current window.
     m = count if count < n else n
-    tmp = j  # scratch row of slot n
     ll = 0.0
     qq = 0  # earlier-time constraint [qq, 1]; 0 = none, nb = empty
-    for i in range(m):
-        slot = k - (m - 1) + i
-        if slot < 0:
-            slot += n
-        if qq <= 0:
+    for i in range(-1, m):
+        if i < 0:
+            slot = k
+            qv = 0
+        else:
+            slot = k - (m - 1) + i
+            if slot < 0:
+                slot += n
+            qv = qq
+        if i >= 0 and qq <= 0:
             for d in range(j):
                 ll += rf[slot, 2 * j + d]
-        elif qq >= nb:
+        elif i >= 0 and qq >= nb:
             ll += j * lu
         else:
             for d in range(j):
                 fa = rf[slot, 3 * j + d]
-                if fa >= nb or qq <= fa:  # A_d already lies in [qq, 1] (or is empty)
-                    ll += rf[slot, 2 * j + d]
-                else:
-                    for w in range(nw):
-                        rset[n, tmp, w] = rset[slot, d, w] & suffix_word(w, qq)
-                    if is_empty(rset, n, tmp):
-                        ll += lu
+                if fa >= nb or (i >= 0 and qv <= fa):
+                    # A_d is empty (uniform), or already lies in [qv, 1] (reuse the stored value)
+                    if i < 0:
+                        rf[slot, 2 * j + d] = lu
                     else:
-                        ll += log_mass(par, prefix, d, rset, n, tmp, rf[slot, d], rf[slot, j + d])
-        if i < m - 1:
+                        ll += rf[slot, 2 * j + d]
+                    continue
+                # log ∫ histogram of DOF d over (ulo, uhi) given time in A_d ∩ [qv, 1]: the count
+                # over a run of bins [b, e) is prefix row e minus row b, so the total is Σ over
+                # run ends − Σ over run starts, read off bit masks. Integer counts are summed
+                # exactly; only the fractional edge cells are scaled, so "no sample" is exactly 0.
+                ulo = rf[slot, d]
+                uhi = rf[slot, j + d]
+                value = lu
+                if uhi <= ulo:  # x ± ε lies outside the table: zero mass, unless the set is empty
+                    for w in range(nw):
+                        if rset[slot, d, w] & suffix_word(w, qv):
+                            value = floor
+                            break
+                else:
+                    fl = min(int(ulo), cells - 1)
+                    fh = min(int(uhi), cells - 1)
+                    il = 0
+                    cl = 0
+                    ih = 0
+                    ch = 0
+                    nbins = 0
+                    prev = ZERO
+                    for w in range(nw):
+                        x = rset[slot, d, w] & suffix_word(w, qv)
+                        nxt = (rset[slot, d, w + 1] & suffix_word(w + 1, qv)) if w + 1 < nw else ZERO
+                        nbins += popcount(x)
+                        starts = x & ~((x << U1) | (prev >> np.uint64(63)))  # first bin of each run
+                        ends = x & ~((x >> U1) | (nxt << np.uint64(63)))  # last bin of each run
+                        prev = x
+                        base = w << 6
+                        while starts != ZERO:
+                            b = base + ctz(starts)
+                            a0 = np.int64(prefix[d, b, fl])
+                            b0 = np.int64(prefix[d, b, fh])
+                            il -= a0
+                            cl -= np.int64(prefix[d, b, fl + 1]) - a0
+                            ih -= b0
+                            ch -= np.int64(prefix[d, b, fh + 1]) - b0
+                            starts &= starts - U1
+                        while ends != ZERO:
+                            e = base + ctz(ends) + 1
+                            a0 = np.int64(prefix[d, e, fl])
+                            b0 = np.int64(prefix[d, e, fh])
+                            il += a0
+                            cl += np.int64(prefix[d, e, fl + 1]) - a0
+                            ih += b0
+                            ch += np.int64(prefix[d, e, fh + 1]) - b0
+                            ends &= ends - U1
+                    if nbins > 0:  # else A_d ∩ [qv, 1] is empty: the uniform
+                        cnt = float(ih - il) + ((uhi - fh) * ch - (ulo - fl) * cl)
+                        value = math.log(cnt / (nbins * per_bin)) if cnt > 0.0 else floor
+                if i < 0:
+                    rf[slot, 2 * j + d] = value
+                else:
+                    ll += value
+        if 0 <= i < m - 1:
             qs = int(rf[slot, 4 * j])
             if qs > qq:
                 qq = qs
