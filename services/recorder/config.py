@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import zenoh
+
 from shared import keys
 from shared.config import ConfigError, ServiceConfig
 from shared.recording.mcap_sink import COMPRESSION
@@ -42,6 +44,13 @@ class RecorderConfig(ServiceConfig):
         super().__post_init__()
         if not self.keys:
             raise ConfigError("keys: give at least one key expression to record")
+        for key in self.keys:
+            try:
+                zenoh.KeyExpr(key)
+            except zenoh.ZError as exc:
+                raise ConfigError(f"keys: {key!r} is not a Zenoh key expression ({exc})") from None
+        if self.compression not in COMPRESSION:
+            raise ConfigError(f"compression must be one of {', '.join(sorted(COMPRESSION))}, got {self.compression!r}")
         if self.chunk_bytes < 1024:
             raise ConfigError("chunk_bytes must be ≥ 1024")
         if self.chunk_seconds <= 0:

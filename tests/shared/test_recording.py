@@ -252,6 +252,7 @@ def test_recover_rejects_non_mcap(tmp_path):
     (["--mcap", ""], "nothing to record into"),
     (["--chunk-seconds", "0"], "chunk_seconds must be > 0"),
     (["--keys"], "at least one key expression"),
+    (["--keys", "robot//x"], "not a Zenoh key expression"),
     (["--compression", "lz5"], "invalid choice"),
     (["--rerun-port", "70000", "--rerun-serve"], "rerun_port must be a TCP port"),
 ])
