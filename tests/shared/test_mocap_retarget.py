@@ -126,3 +126,20 @@ def test_map_errors_are_specific(tmp_path, clips):
     bad.write_text(json.dumps(data))
     with pytest.raises(SkeletonMapError, match=r"bad.json: joints: 'l_elbowz' is not an Ares joint"):
         SkeletonMap.load(bad)
+
+
+def test_twist_calibration_finds_bandai_namcos_turned_joint_frames(rt):
+    """Bandai-Namco's right-side frames are turned 180° against the left, its chest and neck 90°:
+    only the motion can tell (bone directions cannot), and the calibration must find it."""
+    smap = SkeletonMap.load(Path(__file__).resolve().parents[2] / "models" / "skeletons" / "bandai-namco.json")
+    twists = rt.calibrate([read_motion(CLIPS["bandai-namco"].with_name("dataset-1_punch_normal_002.bvh"))],
+                          smap.model_copy(update={"twist_deg": None}), frames_per_clip=30)
+
+    def off(angle: float, target: float) -> float:
+        return abs((angle - target + 180) % 360 - 180)
+
+    for joint in ("Shoulder_R", "UpperArm_R", "LowerArm_R", "UpperLeg_R"):
+        assert off(twists[joint], 180) <= 20, twists
+    for joint in ("Shoulder_L", "UpperArm_L", "UpperLeg_L"):
+        assert off(twists[joint], 0) <= 20, twists
+    assert off(twists["Chest"], 90) <= 20, twists
