@@ -5,9 +5,24 @@ import jsonschema
 import numpy as np
 import pytest
 
-from services.demo.main import synthetic_primitive
-from shared.primitive import Primitive, PrimitiveFileError
+from shared import rbf
+from shared.primitive import Adverb, Exemplar, Primitive, PrimitiveFileError
 from shared.schemas import all_models, schema_path, schema_text
+
+
+def synthetic_primitive(k: int = 25) -> Primitive:
+    """A two-adverb, 4-exemplar 'reach' over three shoulder/elbow DOFs, bell-shaped in time."""
+    t = np.linspace(0.0, 1.0, 200)
+    s = 10 * t**3 - 15 * t**4 + 6 * t**5  # minimum-jerk profile
+    exemplars = []
+    for a in (0.0, 1.0):
+        for b in (0.0, 1.0):
+            angles = np.stack([(-1.2 - 0.3 * a) * s, (0.4 * b - 0.2) * s, -1.5 + (1.3 + 0.2 * a) * s], axis=1)
+            exemplars.append(Exemplar(adverbs=[a, b], duration_s=0.5 + 0.1 * a,
+                                      coefficients=rbf.fit_coefficients(t, angles, k).tolist(), source="synthetic"))
+    return Primitive(name="reach", dofs=["r_shoulder_y", "r_shoulder_z", "r_elbow_y"], rbf_count=k,
+                     adverbs=[Adverb(name="height", min=0, max=1, unit=""), Adverb(name="side", min=0, max=1, unit="")],
+                     exemplars=exemplars)
 
 
 @pytest.fixture
