@@ -58,6 +58,7 @@ class Recorder(Service):
         self.writer: McapWriterThread | None = None
         self.rerun = None  # shared.recording.rerun_log.RerunThread when enabled
         self.started_wall = time.time()
+        self._last_seq: dict[str, int] = {}
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -159,7 +160,19 @@ class Recorder(Service):
         if rec.error is not None:
             self.counters["raw"] += 1
             self.report_error(rec.error, rec.detail, key)
+        else:
+            self._check_gap(key, getattr(rec.value, "seq", None))
         self.emit(rec, now)
+
+    def _check_gap(self, key: str, seq: int | None) -> None:
+        """Count frames missing before this one (seq jumps): what Zenoh dropped upstream, or what the
+        publisher never sent; a restart (seq going back) starts over."""
+        if seq is None:
+            return
+        last = self._last_seq.get(key)
+        if last is not None and seq > last + 1:
+            self.counters["seq_gaps"] += seq - last - 1
+        self._last_seq[key] = seq
 
     def emit(self, rec: Decoded, log_ns: int) -> None:
         if self.writer is not None:
@@ -186,8 +199,9 @@ class Recorder(Service):
         if self.writer is not None:
             self.writer.finish()
             self.counters["written"] = self.writer.sink.stats.messages
-            self.log.info("MCAP: %d messages in %d chunks, %s", self.writer.sink.stats.messages,
-                          self.writer.sink.stats.chunks, ", ".join(map(str, self.writer.sink.stats.files)))
+            self.log.info("MCAP: %d messages in %d chunks, %s; %d frames missing upstream (seq gaps)",
+                          self.writer.sink.stats.messages, self.writer.sink.stats.chunks,
+                          ", ".join(map(str, self.writer.sink.stats.files)), self.counters["seq_gaps"])
             if self.writer.error is not None:
                 self.log.error("MCAP writer error: %s", self.writer.error)
         if self.rerun is not None:
