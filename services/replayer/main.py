@@ -82,8 +82,8 @@ def load_clip(cfg: ReplayConfig) -> Retargeted:
     end = last if cfg.end is None else cfg.end
     if not (first <= start <= end <= last):
         raise ValueError(f"{cfg.file}: frames {start}..{end} outside the file's {first}..{last}")
-    motion = motion.frames(start - first, end - first + 1)
-    return Retargeter()(motion, resolve_map(cfg.skeleton, motion), rate_hz=cfg.resample_hz)
+    return Retargeter()(motion, resolve_map(cfg.skeleton, motion), rate_hz=cfg.resample_hz,
+                        start=start - first, end=end - first + 1)
 
 
 class Replayer(Service):

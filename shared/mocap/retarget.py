@@ -160,13 +160,20 @@ class Retargeter:
 
     # -------------------------------------------------------------- main entry
     def __call__(self, motion: Motion, smap: SkeletonMap | None = None, *, rate_hz: float | None = None,
-                 quality: bool = True) -> Retargeted:
+                 quality: bool = True, start: int = 0, end: int | None = None) -> Retargeted:
+        """Retarget frame indices [start, end) of the clip (the rest pose may come from any frame of
+        the whole clip, e.g. CMU BVH frame 0, so cut with start/end rather than ``motion.frames``)."""
         smap = smap or find_map(motion)
         C = smap.to_ares
         Cr = Rotation.from_matrix(C)
         sk = motion.skeleton
+        end = motion.frame_count if end is None else end
+        if not (0 <= start < end <= motion.frame_count):
+            raise ValueError(f"{motion.path}: frame range [{start}, {end}) outside 0..{motion.frame_count}")
         g, p, base, corrections, axes = self._prepare(motion, smap)
-        n = motion.frame_count
+        if (start, end) != (0, motion.frame_count):
+            g, p = [r[start:end] for r in g], p[start:end]
+        n = end - start
         if smap.twist_deg is not None:
             twists = {k: np.radians(v) for k, v in smap.twist_deg.items()}
         elif smap.tune_twist and axes:
@@ -179,7 +186,7 @@ class Retargeter:
         local = self._ares_locals(smap, self._world_targets(smap, sk, g, rest, Cr), n)
 
         times = np.arange(n) * motion.frame_time
-        frames = motion.first_frame + np.arange(n)
+        frames = motion.first_frame + start + np.arange(n)
         q_src, clamped_src = self._angles(local)
         report = self._quality(smap, motion, g, p, C, q_src) if quality else None
         if rate_hz is not None:
@@ -190,7 +197,7 @@ class Retargeter:
                 out_t = np.append(out_t, times[-1])
             if n > 1:
                 local = {j: Slerp(times, r)(out_t) for j, r in local.items()}
-            frames = motion.first_frame + np.clip(np.rint(out_t / motion.frame_time).astype(int), 0, n - 1)
+            frames = motion.first_frame + start + np.clip(np.rint(out_t / motion.frame_time).astype(int), 0, n - 1)
             times = out_t
             q, clamped = self._angles(local)
             fps = float(rate_hz)

@@ -117,8 +117,8 @@ def cut_segment(seg: Segment, spec: SegmentFile, root: Path, rt: Retargeter,
     first, last = motion.first_frame, motion.first_frame + motion.frame_count - 1
     if not (first <= seg.start < seg.end <= last):
         raise SegmentFileError(f"{where}: frames {seg.start}..{seg.end} outside {path.name}'s {first}..{last}")
-    clip = motion.frames(seg.start - first, seg.end - first + 1)
-    result = rt(clip, resolve_map(seg.skeleton, clip), rate_hz=spec.resample_hz, quality=False)
+    result = rt(motion, resolve_map(seg.skeleton, motion), rate_hz=spec.resample_hz, quality=False,
+                start=seg.start - first, end=seg.end - first + 1)
     q = mirror_q(result.q) if seg.mirror else result.q
     duration = (seg.end - seg.start) * motion.frame_time
     source = f"{Path(seg.file).as_posix()} frames {seg.start}-{seg.end}" + (" mirrored" if seg.mirror else "")

@@ -47,7 +47,7 @@ def test_replay_delivers_every_frame_in_order_at_the_file_rate(bus, router, spaw
     span = received[-1][0] - received[0][0]
     assert 299 / span == pytest.approx(120 * rate, rel=0.05)
     # the positions are the retargeted clip's
-    expected = Retargeter()(read_motion(CLIP).frames(100, 400), quality=False).q
+    expected = Retargeter()(read_motion(CLIP), quality=False, start=100, end=400).q
     got = np.stack([s.positions for _, s in received])
     assert np.abs(got - expected).max() < 1e-12
 

@@ -143,3 +143,14 @@ def test_twist_calibration_finds_bandai_namcos_turned_joint_frames(rt):
     for joint in ("Shoulder_L", "UpperArm_L", "UpperLeg_L"):
         assert off(twists[joint], 0) <= 20, twists
     assert off(twists["Chest"], 90) <= 20, twists
+
+
+def test_a_cut_of_a_clip_keeps_the_clips_rest_frame(rt):
+    """CMU BVH takes its rest from frame 0: retargeting frames 500..600 must still use frame 0."""
+    motion = read_bvh(CLIPS["cmu-bvh"])
+    whole = rt(motion, quality=False)
+    cut = rt(motion, quality=False, start=500, end=600)
+    assert list(cut.frames[[0, -1]]) == [500, 599]
+    assert np.abs(cut.q - whole.q[500:600]).max() < 1e-12
+    naive = rt(motion.frames(500, 600), quality=False)  # frame 500 as rest: a different result
+    assert np.abs(naive.q - whole.q[500:600]).max() > 0.1
