@@ -125,6 +125,8 @@ class Decoder:
             return raw(key, payload, recv_ns, "nonfinite", str(exc))
         except CodecError as exc:
             return raw(key, payload, recv_ns, "decode", str(exc))
+        except Exception as exc:  # a decoder bug must cost one message, never the recording
+            return raw(key, payload, recv_ns, "internal", f"{type(exc).__name__}: {exc}")
         field = TIME_FIELD.get(kind)
         t = getattr(msg, field, None) if field else None
         seq = getattr(msg, "seq", None)
