@@ -42,6 +42,8 @@ from shared.recognition.bits import (
     popcount,
     suffix_word,
 )
+from shared.recognition.raw import address
+from shared.recognition.raw import cast
 from shared.recognition.tables import (
     P_B,
     P_C,
@@ -85,20 +87,21 @@ def state_size(n: int, j: int, words: int) -> int:
 
 @numba.njit(**_INLINE)
 def _tables(par, tab):
-    """(prefix, bits) views of the packed table buffer."""
+    """(prefix, bits) as unowned views of the packed table buffer (see raw.py)."""
     j = int(par[P_J])
     nb = int(par[P_B])
     nw = int(par[P_W])
     cells = int(par[P_C])
     nbits = int(par[P_NBITS])
-    bits = tab[:nbits].reshape((2, j, cells, nw))
-    prefix = tab[nbits:].view(np.int32)[: j * (nb + 1) * (cells + 1)].reshape((j, nb + 1, cells + 1))
+    bits = numba.carray(address(tab, 0), (2, j, cells, nw))
+    prefix = numba.carray(cast(address(tab, nbits), np.int32), (j, nb + 1, cells + 1))
     return prefix, bits
 
 
 @numba.njit(**_INLINE)
 def _state(par, buf):
-    """(rset, rf, ok) views of a stream's state buffer; ok is False if its size does not fit."""
+    """(rset, rf, ok) unowned views of a stream's state buffer; ok is False if its size does not
+    fit this classifier (the views are then empty)."""
     j = int(par[P_J])
     nw = int(par[P_W])
     rows = j + 1 + VOTE_PLANES
@@ -108,8 +111,8 @@ def _state(par, buf):
     ok = slots >= 2 and slots * per_slot == buf.shape[0]
     if not ok:
         slots = 0
-    rset = buf[: slots * rows * nw].reshape((slots, rows, nw))
-    rf = buf[slots * rows * nw: slots * per_slot].view(np.float64).reshape((slots, cols))
+    rset = numba.carray(address(buf, 0), (slots, rows, nw))
+    rf = numba.carray(cast(address(buf, slots * rows * nw), np.float64), (slots, cols))
     return rset, rf, ok
 
 
@@ -452,7 +455,8 @@ def push_frame(par, tab, state, frame):
         if not math.isfinite(frame[d]):
             return d + 1, 0.0, 0.0, 0.0, 0
     prefix, bits = _tables(par, tab)
-    _push(par, prefix, bits, rset, rf, frame.reshape((1, j)), 0)
+    p = numba.carray(address(par, 0), (par.shape[0],))
+    _push(p, prefix, bits, rset, rf, numba.carray(address(frame, 0), (1, j)), 0)
     n = rset.shape[0] - 1
     return 0, rf[n, M_PROB], rf[n, M_LLR], rf[n, M_PHASE], int(rf[n, M_COUNT])
 
@@ -476,8 +480,10 @@ def push_frames(par, tab, state, frames, out):
             if not math.isfinite(frames[r, d]):
                 return r * j + d + 1
     prefix, bits = _tables(par, tab)
+    p = numba.carray(address(par, 0), (par.shape[0],))
+    fr = numba.carray(address(frames, 0), (frames.shape[0], j))
     for r in range(frames.shape[0]):
-        _push(par, prefix, bits, rset, rf, frames, r)
+        _push(p, prefix, bits, rset, rf, fr, r)
         out[r, 0] = rf[n, M_LLR]
         out[r, 1] = rf[n, M_PROB]
         out[r, 2] = rf[n, M_PHASE]
