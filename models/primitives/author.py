@@ -171,6 +171,40 @@ def path(q0: np.ndarray, q1: np.ndarray, q_via: np.ndarray | None, tau: np.ndarr
     return (1 - s) ** 2 * q0 + 2 * s * (1 - s) * c + s**2 * q1
 
 
+def repair_path(robot, clearance: ClearanceResiduals, tech: Technique, index: np.ndarray, full: np.ndarray,
+                tau: np.ndarray, rounds: int = 6) -> np.ndarray:
+    """Push a path out of the body where it grazes it, smoothly, keeping both ends.
+
+    At the sample of deepest penetration, IK (clearance term + the effector held where it is)
+    finds a clear posture; the difference is added along the whole path with a bump
+    b(s) ∝ s^A (1 − s)^C, s = min_jerk(τ), A, C ≥ 2, which is 0 with zero slope at both ends and
+    peaks (at 1) at the repaired sample, so the path stays smooth and bell-timed.
+    """
+    s = min_jerk(tau)
+    for _ in range(rounds):
+        gaps = np.array([min((c[2] for c in clearance.contacts(q)), default=clearance.margin) for q in full])
+        k = int(np.argmin(gaps))
+        if gaps[k] >= 0.0 or not 0.15 <= s[k] <= 0.85:
+            break  # clear, or grazing near an end keyframe (a bump there would distort the whole path)
+        q_w = full[k]
+        hold = Task(tech.effector, robot.site_position(tech.effector, q_w), 0.1)
+        fixed = solve_ik(robot, q_w, index, [hold], q_ref=q_w, regularization=1e-4, limits=robot.limits,
+                         iterations=40, extra=clearance).q
+        # s^A (1 − s)^C peaks at s = A / (A + C): put the peak (1) at s_k, A, C ≥ 2 for zero end slopes
+        near = min(s[k], 1 - s[k])
+        a, c = 2 * s[k] / near, 2 * (1 - s[k]) / near
+        bump = (s / s[k]) ** a * ((1 - s) / (1 - s[k])) ** c
+        step = (fixed - q_w)[None, :] * bump[:, None]
+        # scale the whole step (not clip samples: that would put kinks in the path) to stay in limits
+        lo, hi = robot.limits[:, 0], robot.limits[:, 1]
+        room = np.where(step > 0, (hi - full) / np.where(step > 0, step, 1), np.where(step < 0, (lo - full) / np.where(step < 0, step, -1), np.inf))
+        alpha = float(np.clip(room.min(), 0.0, 1.0))
+        if alpha <= 0.0:
+            break
+        full = full + alpha * step
+    return full
+
+
 def min_clearance(clearance: ClearanceResiduals, full: np.ndarray) -> float:
     """Smallest arm distance to the body/other arm along a path (negative = penetration), up to the margin."""
     gaps = [min((c[2] for c in clearance.contacts(q)), default=clearance.margin) for q in full[::4]]
@@ -195,6 +229,8 @@ def author_primitive(robot, tech: Technique, guard: np.ndarray, log=print, clear
             q_via, _ = keyframe(robot, tech, guard, index, target + _offset(tech, tech.via_offset),
                                 tech.via_tasks, False, clearance)
         full = path(guard, q_end, q_via, tau)
+        if clearance is not None:
+            full = repair_path(robot, clearance, tech, index, full, tau)
         # Duration from the distance the effector travels: 0.3 s for a short jab, up to 0.8 s.
         length = effector_path_length(robot, tech.effector, full)
         duration = round(float(np.clip(0.22 + 0.55 * length, 0.3, 0.8)), 3)

@@ -91,8 +91,10 @@ def test_primitive_exemplars(name, primitives, guard, robot):
     idx = robot.dof_indices(p.dofs)
     for i, ex in enumerate(p.exemplars):
         assert 0.3 <= ex.duration_s <= 0.8
+        fit = p.exemplar_trajectory(i, np.linspace(0, 1, 101))
+        assert np.all(np.isfinite(fit))
         start = p.exemplar_trajectory(i, np.array([0.0]))[0]
-        assert np.max(np.abs(start - q_guard[idx])) < 1e-5  # starts from the guard
+        assert np.max(np.abs(start - q_guard[idx])) < 1e-4  # starts from the guard (RBF fit error ≪ 0.05 rad tolerance)
         q = q_guard.copy()
         q[idx] = p.exemplar_trajectory(i, np.array([1.0]))[0]
         # keyframe IK trades a little reach for 2 cm of clearance from the body (see author.py)
