@@ -34,9 +34,8 @@ from shared.codec import (FLAG_GAINS, FLAG_NAMES, FLAG_VELOCITIES, KIND_STATE, L
 # The codec's fixed header; reused (not redefined) so the fast path can never drift from it.
 _HEADER: struct.Struct = codec._HEADER  # noqa: SLF001
 _HDR = _HEADER.size
-# Byte ranges of the header that must be identical for frames to share one decode: magic,
-# version, kind, flags, count (0:8) and layout id (24:32). seq, stamp and frame vary.
-_CONST_HEADER_COLS = np.r_[0:8, 24:32]
+# Frames share one decode when these header bytes agree (see _uniform): magic, version, kind,
+# flags, count (0:8), layout id (24:32) and the stream/source names; seq, stamp, frame vary.
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +164,13 @@ def error_code(exc: CodecError) -> str:
     return "decode"
 
 
+def _uniform(mat: np.ndarray, off: int) -> bool:
+    """Whether all rows share the layout-defining bytes (header constants, stream and source names)."""
+    first = mat[0]
+    return bool((mat[1:, 0:8] == first[0:8]).all() and (mat[1:, 24:32] == first[24:32]).all()
+                and (mat[1:, _HDR:off] == first[_HDR:off]).all())
+
+
 def decode_single(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.ndarray]:
     """One frame -> (seq, stamp, (j,) positions); raises CodecError (code via :func:`error_code`).
 
@@ -233,8 +239,7 @@ def decode_block(payloads: Sequence[bytes], mapper: LayoutMapper) -> Block:
             slow(run)  # names to register, or an error the codec words best
             continue
         mat = np.frombuffer(b"".join(run), dtype=np.uint8).reshape(len(run), size)
-        const = np.r_[_CONST_HEADER_COLS, _HDR:off]
-        if len(run) > 1 and not (mat[1:, const] == mat[0, const]).all():
+        if len(run) > 1 and not _uniform(mat, off):
             slow(run)  # mixed layouts or stream names in one run
             continue
         try:

@@ -330,8 +330,9 @@ class ClassifierService(Service):
         seq_l, stamp_l, prob_l, llr_l, dec_l, phase_l = (seq.tolist(), stamp.tolist(), res.probability.tolist(),
                                                          res.log_likelihood_ratio.tolist(), decision.tolist(),
                                                          res.phase.tolist())
+        result = enc.result
         for i in rows:
-            put(enc.result(seq_l[i], stamp_l[i], prob_l[i], llr_l[i], dec_l[i], phase_l[i], first_frame + i))
+            put(result(seq_l[i], stamp_l[i], prob_l[i], llr_l[i], dec_l[i], phase_l[i], first_frame + i))
         self.counters["results_published"] += len(rows)
         for i in changes.tolist():
             self._event(state, enc.event(seq_l[i], stamp_l[i], dec_l[i], prob_l[i]))
