@@ -2,14 +2,17 @@
 
 Run: ``.venv/bin/python benchmarks/recognition.py``  (last line: one JSON object)
 Targets: us_per_frame["n=2,j=12"] ≤ 1, incremental_us_per_call ≤ 3, table_build_s ≤ 5, and the
-cost growing linearly in n·j (reported as the fitted µs per variable and the worst ratio of a
-measured cell to that linear model). Streams are realistic: performances of the primitive at
+cost growing linearly in n·j (fit a + b·j + c·n·j over the CPU times; µs per variable must not
+rise with n or j). Every time is a median of repeats, as wall clock (the target's measure) and
+as process CPU time (what the code costs; the machine's 2 cores are shared, so wall clock also
+holds other processes' load — the load average is reported). Streams are realistic: performances of the primitive at
 random adverbs and durations with transitions, interleaved with other primitives' movements.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import tempfile
 import time
@@ -32,19 +35,24 @@ REPEATS = 7
 TARGETS = {"n=2,j=12_us": 1.0, "incremental_us_per_call": 3.0, "table_build_s": 5.0}
 
 
-def median_s(fn, repeats: int = REPEATS) -> float:
+def timed(fn, repeats: int = REPEATS) -> tuple[float, float]:
+    """Median wall-clock and median CPU (process) seconds of fn over repeats, after a warm-up.
+    The CPU figure is what the code costs; the wall figure also holds other processes' load."""
     fn()  # warm-up (compilation, caches)
-    samples = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fn()
-        samples.append(time.perf_counter() - t0)
-    return float(np.median(samples))
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def main() -> dict:
     cache = Path(tempfile.mkdtemp(prefix="recognition-bench-"))
+    load_before = os.getloadavg()[0]  # the machine is shared: say how busy it was
     grid: dict[str, float] = {}
+    grid_cpu: dict[str, float] = {}
     accuracy: dict[str, float] = {}
     for j in JS:
         prim = synthetic_primitive("strike", j, seed=j)
@@ -52,15 +60,31 @@ def main() -> dict:
         frames, truth = realistic_stream(prim, FRAMES, seed=j, others=others)
         for n in NS:
             clf = Classifier(prim, n=n, cache_dir=cache)
-            grid[f"n={n},j={j}"] = round(median_s(lambda: clf.batch(frames)) / len(frames) * 1e6, 4)
+            wall_s, cpu_s = timed(lambda: clf.batch(frames))
+            grid[f"n={n},j={j}"] = round(wall_s / len(frames) * 1e6, 4)
+            grid_cpu[f"n={n},j={j}"] = round(cpu_s / len(frames) * 1e6, 4)
             if j == 12:
                 accuracy[f"n={n}"] = round(float((clf.batch(frames).decision == truth).mean()), 4)
+                if n == 2:
+                    # Coarser discretization (the paper: speed "at the expense of accuracy by
+                    # reducing sampling and interval search granularities").
+                    fast = Classifier(prim, n=2, cache_dir=cache, time_bins=64, cells_per_epsilon=2)
+                    fast_us, fast_cpu = (x / len(frames) * 1e6 for x in timed(lambda: fast.batch(frames)))
+                    fast_acc = float((fast.batch(frames).decision == truth).mean())
 
-    # Linear model t = a + b·n·j fitted over the grid; report b and the worst relative deviation.
+    # Growth: the per-frame features (time sets, unconstrained masses) cost ∝ j and are reused
+    # by the n windows a frame belongs to; each extra window position adds ∝ j constrained
+    # masses. So t = a + b·j + c·n·j; report that fit, and that the cost per variable does not
+    # grow (no super-linear term).
+    jj = np.array([j for n in NS for j in JS], dtype=float)
     nj = np.array([n * j for n in NS for j in JS], dtype=float)
-    us = np.array([grid[f"n={n},j={j}"] for n in NS for j in JS])
-    b, a = np.polyfit(nj, us, 1)
-    deviation = float(np.max(np.abs(us - (a + b * nj)) / us))
+    us = np.array([grid_cpu[f"n={n},j={j}"] for n in NS for j in JS])  # CPU: load-independent
+    design = np.column_stack([np.ones_like(nj), jj, nj])
+    (a, bj, bnj), *_ = np.linalg.lstsq(design, us, rcond=None)
+    deviation = float(np.max(np.abs(us - design @ np.array([a, bj, bnj])) / us))
+    per_var = (us / nj).reshape(len(NS), len(JS))  # rows: n, columns: j
+    # Within 10 % noise, µs per variable never rises with n nor with j.
+    sublinear = bool(np.all(per_var[1:] <= 1.1 * per_var[:-1]) and np.all(per_var[:, 1:] <= 1.1 * per_var[:, :-1]))
 
     # Incremental: one push per frame from Python, n=2, j=12.
     prim = synthetic_primitive("strike", 12, seed=12)
@@ -74,7 +98,7 @@ def main() -> dict:
         for row in rows:
             push(state, row)
 
-    incremental = median_s(pushes, repeats=5) / len(rows) * 1e6
+    incremental, incremental_cpu = (x / len(rows) * 1e6 for x in timed(pushes, repeats=5))
 
     # Tables of a 9-exemplar, 12-DOF primitive: the authored jab if present, else a synthetic one.
     jab_path = REPO / "models" / "primitives" / "jab.json"
@@ -90,26 +114,42 @@ def main() -> dict:
         others = [o for o in others if o.dofs == table_prim.dofs]
         frames, _ = realistic_stream(table_prim, FRAMES, seed=7, others=others)
         jab = Classifier(table_prim, n=2, cache_dir=cache)
-        real["jab_n=2_us_per_frame"] = round(median_s(lambda: jab.batch(frames)) / len(frames) * 1e6, 4)
+        wall_s, cpu_s = timed(lambda: jab.batch(frames))
+        real["jab_n=2_us_per_frame"] = round(wall_s / len(frames) * 1e6, 4)
+        real["jab_n=2_cpu_us_per_frame"] = round(cpu_s / len(frames) * 1e6, 4)
 
     result = {
         "benchmark": "recognition",
         "frames_per_stream": FRAMES,
         "us_per_frame": grid,
-        "linear_fit_us": {"intercept": round(float(a), 4), "per_variable": round(float(b), 5),
-                          "max_relative_deviation": round(deviation, 3)},
+        "us_per_frame_cpu": grid_cpu,
+        "fast_settings": {"time_bins": 64, "cells_per_epsilon": 2, "n=2,j=12_us": round(fast_us, 4),
+                          "n=2,j=12_cpu_us": round(fast_cpu, 4),
+                          "stream_accuracy": round(fast_acc, 4)},
+        "linear_fit_us": {"model": "a + b*j + c*n*j", "a": round(float(a), 4), "b_per_dof": round(float(bj), 5),
+                          "c_per_variable": round(float(bnj), 5), "max_relative_deviation": round(deviation, 3)},
+        "us_per_variable": {f"n={n},j={j}": round(float(per_var[a_, b_]), 4)
+                            for a_, n in enumerate(NS) for b_, j in enumerate(JS) if (n, j) in ((1, 3), (2, 12), (8, 24))},
         "incremental_us_per_call": round(incremental, 3),
+        "incremental_cpu_us_per_call": round(incremental_cpu, 3),
         "table_build_s": round(build_s, 3),
         "table_mb": round(table_mb, 2),
         "table_primitive": table_prim.name + (" (models/primitives)" if jab_path.exists() else " (synthetic)"),
         "sampling": settings.as_dict(),
         "stream_accuracy_j12": accuracy,
         **real,
+        "load_average_1min": {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)},
+        "cpu": "2 shared cores; wall-clock figures include other processes' load",
         "targets": TARGETS,
+        "met_cpu": {
+            "n=2,j=12_us": grid_cpu["n=2,j=12"] <= TARGETS["n=2,j=12_us"],
+            "incremental_us_per_call": incremental_cpu <= TARGETS["incremental_us_per_call"],
+        },
         "met": {
             "n=2,j=12_us": grid["n=2,j=12"] <= TARGETS["n=2,j=12_us"],
             "incremental_us_per_call": incremental <= TARGETS["incremental_us_per_call"],
             "table_build_s": build_s <= TARGETS["table_build_s"],
+            "linear_in_n_j": sublinear,  # cost per variable never rises: at most linear in n·j
         },
     }
     return result
