@@ -88,7 +88,7 @@ def _floats(path: Path, line: int, parts: list[str], n: int, what: str) -> np.nd
     try:
         arr = np.array([float(x) for x in parts[:n]])
     except ValueError:
-        raise _fail(path, line, f"{what}: {' '.join(parts[:n])!r} is not {n} numbers") from None
+        raise _fail(path, line, f"{what}: {' '.join(parts[:n])!r} is not " + ("a number" if n == 1 else f"{n} numbers")) from None
     if not np.all(np.isfinite(arr)):
         raise _fail(path, line, f"{what}: non-finite value")
     return arr
@@ -229,7 +229,8 @@ def read_amc(path: str | Path, asf: AsfSkeleton, fps: float = CMU_FPS) -> Motion
     index = {name: i for i, name in enumerate(order)}
     dofs = {"root": asf.root_order, **{n: b.dofs for n, b in asf.bones.items()}}
     degrees = asf.angle_unit == "deg"
-    values: list[dict[str, np.ndarray]] = []
+    values: list[dict[str, list[float]]] = []
+    lines_of: list[dict[str, int]] = []
     numbers: list[int] = []
     frame_line = 0
     for no, raw in enumerate(lines, 1):
@@ -252,6 +253,7 @@ def read_amc(path: str | Path, asf: AsfSkeleton, fps: float = CMU_FPS) -> Motion
                 raise _fail(path, no, f"frame {number} follows frame {numbers[-1]} (frames must be consecutive)")
             numbers.append(number)
             values.append({})
+            lines_of.append({})
             frame_line = no
             continue
         if not values:
@@ -264,7 +266,11 @@ def read_amc(path: str | Path, asf: AsfSkeleton, fps: float = CMU_FPS) -> Motion
         expected = len(dofs[name])
         if len(parts) - 1 != expected:
             raise _fail(path, no, f"frame {numbers[-1]}: bone {name!r} has {len(parts) - 1} values, its dof list {dofs[name]} needs {expected}")
-        values[-1][name] = _floats(path, no, parts[1:], expected, f"frame {numbers[-1]} {name}")
+        try:  # plain floats here, finiteness checked per bone block below (this loop is the hot one)
+            values[-1][name] = [float(x) for x in parts[1:]]
+        except ValueError:
+            _floats(path, no, parts[1:], expected, f"frame {numbers[-1]} {name}")  # raises, naming the value
+        lines_of[-1][name] = no
     if not values:
         raise _fail(path, len(lines), "no frames (truncated or not an AMC file)")
     _check_complete(path, frame_line, numbers[-1], values[-1], dofs)
@@ -278,6 +284,9 @@ def read_amc(path: str | Path, asf: AsfSkeleton, fps: float = CMU_FPS) -> Motion
         if not names:
             continue
         block = np.array([fr[name] for fr in values])  # (F, len(dofs))
+        bad = np.flatnonzero(~np.isfinite(block).all(axis=1))
+        if bad.size:
+            raise _fail(path, lines_of[bad[0]][name], f"frame {numbers[bad[0]]} {name}: non-finite value")
         rot_cols = [k for k, d in enumerate(names) if d in _ROT_DOFS]
         if name == "root":
             for k, d in enumerate(names):
@@ -318,7 +327,7 @@ def _parent_of(asf: AsfSkeleton, name: str) -> str:
     raise KeyError(name)
 
 
-def _check_complete(path: Path, line: int, number: int, frame: dict[str, np.ndarray], dofs: dict[str, list[str]]) -> None:
+def _check_complete(path: Path, line: int, number: int, frame: dict[str, list[float]], dofs: dict[str, list[str]]) -> None:
     missing = [n for n, d in dofs.items() if d and n not in frame]
     if missing:
         raise _fail(path, line, f"frame {number} is missing bones: {', '.join(missing)} (truncated?)")

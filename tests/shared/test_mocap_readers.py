@@ -182,6 +182,12 @@ def test_corrupted_asf_and_amc_fail_clearly(tmp_path):
     (tmp_path / "cut.amc").write_text("\n".join(lines[: idx + 1]))
     with pytest.raises(MocapFormatError, match=r"cut.amc:4: frame 1 is missing bones: .*rwrist.* \(truncated\?\)"):
         read_amc(tmp_path / "cut.amc", asf)
+    (tmp_path / "nan.amc").write_text(amc_text.replace("rradius 32.4455", "rradius nan", 1))
+    with pytest.raises(MocapFormatError, match=rf"nan.amc:{idx + 1}: frame 1 rradius: non-finite value"):
+        read_amc(tmp_path / "nan.amc", asf)
+    (tmp_path / "word.amc").write_text(amc_text.replace("rradius 32.4455", "rradius 32.44x55", 1))
+    with pytest.raises(MocapFormatError, match=rf"word.amc:{idx + 1}: frame 1 rradius: '32.44x55' is not a number"):
+        read_amc(tmp_path / "word.amc", asf)
     (tmp_path / "bone.amc").write_text(amc_text.replace("rwrist", "rwirst", 1))
     with pytest.raises(MocapFormatError, match=r"bone.amc:\d+: frame 1: bone 'rwirst' is not in the skeleton"):
         read_amc(tmp_path / "bone.amc", asf)
