@@ -12,6 +12,8 @@ Rest pose: the map's ``zero`` or ``frame`` pose, then each source bone named in 
 turned by the smallest rotation that makes it point like the matching Ares bone at the zero pose
 (joints without such a bone inherit their parent's correction). So the rest pose retargets to
 Ares's zero pose, and a skeleton whose zero pose is not a T-pose (Bandai-Namco) still works.
+Directions leave a twist about each bone open: the map's calibrated ``twist_deg`` closes it
+(``shared.mocap.twist``; searched per clip when a map has none).
 
 Quality: per limb, the angle between the source bone (heading removed, in Ares axes) and the
 same bone of Ares by MuJoCo forward kinematics of the clamped angles; median per limb and overall.
