@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from shared import ares, keys
 from shared.codec import (CodecError, JointCommand, LayoutAnnouncer, decode_joint_state, encode_joint_command,
@@ -122,6 +123,8 @@ class ControllerService(Service):
 
     # --------------------------------------------------------------- callbacks
     def _on_state(self, sample) -> None:
+        if self.stop_event.is_set():
+            return  # stopping: drop any backlog (a fast simulator can queue thousands of frames)
         try:
             state = decode_joint_state(sample.payload.to_bytes())
         except CodecError as exc:
@@ -147,6 +150,8 @@ class ControllerService(Service):
         self.counters["ticks"] += 1
 
     def _on_perform(self, query) -> None:
+        if self.stop_event.is_set():
+            return
         payload = query.payload.to_bytes() if query.payload is not None else None
         with self._out_lock:
             out = self.controller.submit(payload)
@@ -165,7 +170,10 @@ class ControllerService(Service):
         active = self.controller.active
         cmd = JointCommand(ares.DOF_NAMES, q, stamp=float(stamp or 0.0), seq=self._seq, stream=self.cfg.robot,
                            source=active.id if active is not None else "guard")
-        self._cmd_pub.put(encode_joint_command(cmd, names_inline=self.announce(ares.LAYOUT_ID)))
+        try:
+            self._cmd_pub.put(encode_joint_command(cmd, names_inline=self.announce(ares.LAYOUT_ID)))
+        except zenoh.ZError:  # the session is closing under us (SIGTERM with a backlog)
+            return
         self._seq += 1
 
     def _send_events(self, events) -> None:

@@ -184,3 +184,27 @@ def test_sigterm_mid_movement_exits_cleanly(stack):
     preempted = stack.wait_event("preempted", "long", timeout=5)
     assert "stopping" in preempted.detail
     assert stack.event("finished", "long") is None
+
+
+def test_fast_simulator_durations_follow_sim_time():
+    """With the simulator running faster than real time, movements still last D of *sim* time."""
+    s = Stack.__new__(Stack)  # same probe, but the simulator in fast mode
+    s.endpoint = f"tcp/127.0.0.1:{free_port()}"
+    s.router = open_router(s.endpoint)
+    s.ctl = ServiceProcess(["-m", "services.controller", "--connect", s.endpoint, "--instance", "fast"])
+    s.sim = ServiceProcess(["-m", "services.simulator", "--connect", s.endpoint, "--pace", "fast"])
+    s.session = open_session(client_config(s.endpoint))
+    s.lock, s.events, s.errors, s.states = threading.Lock(), [], [], {}
+    s.session.declare_subscriber(keys.events("ares"), s._on_event)
+    try:
+        wall = time.monotonic()
+        for name in ("jab", "elbow"):
+            assert s.perform(primitive=name, duration_s=0.5, id=f"fast-{name}").accepted
+        for name in ("jab", "elbow"):
+            started, finished = s.wait_event("started", f"fast-{name}", 60), s.wait_event("finished", f"fast-{name}", 60)
+            assert abs((finished.sim_time - started.sim_time) - 0.5) <= TICK_S + 1e-6
+        sim_span = s.event("finished", "fast-elbow").sim_time
+        assert sim_span > time.monotonic() - wall  # sim time ran ahead of the wall clock
+        assert s.ctl.terminate() == 0 and s.sim.terminate() == 0
+    finally:
+        s.close()
