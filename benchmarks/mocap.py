@@ -2,8 +2,8 @@
 
 For every clip: read, retarget to Ares with the dataset's skeleton map (calibrated rest twists),
 then compare each limb's direction with Ares's forward kinematics on up to 600 frames per clip.
-Per dataset: the median over every (limb, frame) angle, its 90th percentile, the worst clip's
-median, and the clamp rate (frames where some DOF was moved by more than 1° to its limit).
+Per dataset: the median over every (limb, frame) angle, mean, 90th percentile, the worst clip
+(by median, then mean), and the clamp rate (frames where some DOF was moved by more than 1° to its limit).
 
 Run: ``.venv/bin/python benchmarks/mocap.py [--mocap DIR] [--every N]``  (last line: one JSON object)
 Target: median ≤ 10° on every dataset.
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
             clamped += int(r.clamped.sum())
             dof_clamps += sum(r.clamp_counts.values())
             frames += r.frame_count
-            clip_medians[f.name] = r.quality.median_deg
+            clip_medians[f.name] = (r.quality.median_deg, float(np.mean(r.quality.angles)))
         every = np.concatenate(angles)
         worst = max(clip_medians, key=clip_medians.get)
         out["datasets"][name] = {
@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             "median_deg": round(float(np.median(every)), 3),
             "mean_deg": round(float(np.mean(every)), 3),
             "p90_deg": round(float(np.percentile(every, 90)), 3),
-            "worst_clip": worst, "worst_clip_median_deg": round(clip_medians[worst], 3),
+            "worst_clip": worst, "worst_clip_median_deg": round(clip_medians[worst][0], 3),
+            "worst_clip_mean_deg": round(clip_medians[worst][1], 3),
             "clamp_rate": round(clamped / frames, 4),
             "clamped_dof_frames_rate": round(dof_clamps / (frames * 132), 5),
             "seconds": round(time.perf_counter() - t0, 1),
