@@ -89,6 +89,8 @@ class Classifier:
             raise ValueError(f"epsilon_deg must be in (0, 180), got {epsilon_deg!r}")
         if not (math.isfinite(threshold) and 0.0 <= threshold < 1.0):
             raise ValueError(f"threshold must be in [0, 1), got {threshold!r}")
+        if len(primitive.dofs) > kernels.MAX_DOFS:
+            raise ValueError(f"{primitive.name} has {len(primitive.dofs)} DOFs; the classifier handles up to {kernels.MAX_DOFS}")
         self.primitive = primitive
         self.n = int(n)
         self.epsilon = math.radians(epsilon_deg)
@@ -99,8 +101,6 @@ class Classifier:
         t = self.tables
         self._par, self._tab = t.par, t.tab
         self._j = len(primitive.dofs)
-        if self._j > kernels.MAX_DOFS:
-            raise ValueError(f"{primitive.name} has {self._j} DOFs; the classifier handles up to {kernels.MAX_DOFS}")
         self._words = self.settings.words
 
     # ------------------------------------------------------------------------------ info

@@ -22,6 +22,9 @@ Ring-buffer state (per stream, owned by StreamState), n slots plus a scratch slo
   row n holds [next slot, frames seen, log-likelihood ratio, probability, phase, window size].
 
 Sets are addressed as (array, slot, row) — never as views — see shared/recognition/bits.py.
+``time_set_into`` and ``log_mass`` are the same math as the flat code in ``_push``, kept as
+functions for the lookup helpers (``Classifier.time_set`` / ``log_mass``); the tests check the
+chain rule computed by ``_push`` against sums of those lookups and against the reference.
 """
 
 from __future__ import annotations
