@@ -1,9 +1,13 @@
 """Benchmark of the classifier service: real processes on loopback (router, classifiers, publisher).
 
 1. Throughput: one classifier (12-DOF primitive), a publisher sending 132-joint frames round-robin
-   over many streams at increasing rates; a rate counts as sustained when every frame was
-   classified, no sequence gap (drop) was seen and every result reached a subscriber.
-   ``frames_per_s`` is the highest such rate tried.
+   over many streams at increasing rates; a rate counts as sustained when the publisher kept
+   the rate (≥ 97 %), every frame was classified, no sequence gap (drop) was seen and every
+   result reached a subscriber. ``frames_per_s`` is the highest such rate tried. The publisher
+   uses congestion control BLOCK by default: with Zenoh's default DROP, a sender whose tx
+   thread is descheduled for over 1 ms drops frames even towards a subscriber that does
+   nothing (measured on the shared 2-core machine at 20 kHz), which would measure the
+   machine's scheduling, not the classifier. ``--congestion drop`` runs the DROP variant.
 2. Latency: five classifier processes, one stream at 1 kHz whose frames carry the publisher's
    CLOCK_MONOTONIC time as their stamp; latency = arrival time of each result - stamp.
 
@@ -61,7 +65,9 @@ def run_publisher(args: argparse.Namespace) -> int:
     session = open_session(client_config(args.endpoint))
     primitive = Primitive.load(args.primitive_file)
     traj = frames_for(primitive)
-    pubs = [session.declare_publisher(f"mocap/{args.prefix}{i}/joint_states") for i in range(args.streams)]
+    congestion = zenoh.CongestionControl.BLOCK if args.congestion == "block" else zenoh.CongestionControl.DROP
+    pubs = [session.declare_publisher(f"mocap/{args.prefix}{i}/joint_states", congestion_control=congestion)
+            for i in range(args.streams)]
     # one encoded frame per trajectory sample; per send only seq and stamp are patched in
     templates = [bytearray(encode_joint_state(JointState(ares.DOF_NAMES, q, stream="bench"), names_inline=False))
                  for q in traj]
@@ -118,10 +124,21 @@ class ResultCounter:
         self.count = 0
         self.latencies: list[float] = []
         self._latency = latency
+        self._thread = None
+        if latency:  # a callback wakes ~50 µs sooner than a channel's recv (measured): time on arrival
+            self._sub = session.declare_subscriber(key, zenoh.handlers.Callback(self._on_arrival, indirect=False))
+            return
         self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(1 << 16))
         self._handler = self._sub.handler
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
+
+    def _on_arrival(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic()
+        payload = sample.payload.to_bytes()
+        stamp = float(payload[payload.index(b'"stamp":') + 8:payload.index(b',"probability"')])
+        self.latencies.append(now - stamp)
+        self.count += 1
 
     def _run(self) -> None:
         handler = self._handler
@@ -139,7 +156,8 @@ class ResultCounter:
 
     def close(self) -> None:
         self._sub.undeclare()
-        self._thread.join(2.0)
+        if self._thread is not None:
+            self._thread.join(2.0)
 
 
 def spawn(args: list[str]) -> subprocess.Popen:
@@ -158,9 +176,10 @@ def stop(proc: subprocess.Popen) -> int:
 
 
 def publish(endpoint: str, primitive_file: Path, rate: float, streams: int, duration: float, prefix: str,
-            stamp_clock: bool = False) -> dict:
+            stamp_clock: bool = False, congestion: str = "block") -> dict:
     cmd = [str(Path(__file__).resolve()), "--publisher", "--endpoint", endpoint, "--primitive-file", str(primitive_file),
-           "--rate", str(rate), "--streams", str(streams), "--duration", str(duration), "--prefix", prefix]
+           "--rate", str(rate), "--streams", str(streams), "--duration", str(duration), "--prefix", prefix,
+           "--congestion", congestion]
     if stamp_clock:
         cmd.append("--stamp-clock")
     proc = spawn(cmd)
@@ -194,7 +213,8 @@ def classifier_cmd(endpoint: str, primitive_file: Path, instance: str, extra: li
 
 
 def throughput(endpoint: str, session: zenoh.Session, stats: StatsWatch, files: dict[str, Path],
-               rates: list[int], streams: int, duration: float, extra: list[str]) -> tuple[list[dict], int]:
+               rates: list[int], streams: int, duration: float, extra: list[str],
+               congestion: str) -> tuple[list[dict], int]:
     name = "jab"
     proc = spawn(classifier_cmd(endpoint, files[name], "bench-tp", extra))
     trials: list[dict] = []
@@ -205,7 +225,7 @@ def throughput(endpoint: str, session: zenoh.Session, stats: StatsWatch, files: 
         for trial, rate in enumerate(rates):
             counter = ResultCounter(session, f"recognition/mocap/*/{name}")
             before = {k: stats.counter("bench-tp", k) for k in ("frames_classified", "dropped", "frames_rejected")}
-            sent = publish(endpoint, files[name], rate, streams, duration, prefix=f"t{trial}s")
+            sent = publish(endpoint, files[name], rate, streams, duration, prefix=f"t{trial}s", congestion=congestion)
             wait_until(lambda: stats.counter("bench-tp", "frames_classified") - before["frames_classified"] >= sent["sent"]
                        and counter.count >= sent["sent"], 5.0)
             time.sleep(0.5)  # one more stats period
@@ -257,6 +277,8 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=3.0)
     parser.add_argument("--prefix", default="s")
     parser.add_argument("--stamp-clock", action="store_true")
+    parser.add_argument("--congestion", choices=("block", "drop"), default="block",
+                        help="publisher congestion control in the throughput trials (see module docstring)")
     parser.add_argument("--rates", default="10000,20000,30000,40000,50000,60000,70000,80000,100000")
     parser.add_argument("--quick", action="store_true", help="short trials")
     parser.add_argument("--classifier-args", default="", help="extra flags for the classifier processes")
@@ -274,7 +296,7 @@ def main() -> int:
     try:
         trial_s = 1.5 if args.quick else args.duration
         trials, best = throughput(endpoint, session, stats, files, [int(r) for r in args.rates.split(",")],
-                                  args.streams, trial_s, extra)
+                                  args.streams, trial_s, extra, args.congestion)
         lat = latency(endpoint, session, stats, files, 2.0 if args.quick else 5.0, extra)
     finally:
         session.close()
@@ -285,6 +307,7 @@ def main() -> int:
         "frames_per_s": best,
         "dropped": at_best["dropped"] if at_best else None,
         "streams": args.streams,
+        "sender_congestion_control": args.congestion,
         "primitive_dofs": dims,
         "frame_joints": ares.DOF_COUNT,
         "trials": trials,
