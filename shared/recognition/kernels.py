@@ -18,7 +18,8 @@ Ring-buffer state (per stream, owned by StreamState), n slots plus a scratch slo
   A_d = ∩_{d' < d} T_d' (A_0 = all bins, A_j = all DOFs). In slot n: rows 0..j−1 the newest
   frame's time sets T_d, row j a temporary set, rows j + 1… the bit-sliced phase vote.
 * ``rf`` float64 (n + 1, 4j + 6): per slot the clamped cell coordinates of x − ε and x + ε,
-  log P(x | A_d) (no earlier-time constraint), first bin of A_d, and q = max_d first(T_d);
+  P(x | A_d) (no earlier-time constraint; 0 for a zero mass, ε/2π for the uniform), first bin
+  of A_d, q = max_d first(T_d), and Σ_d log P(x | A_d) (zero masses floored);
   row n holds [next slot, frames seen, log-likelihood ratio, probability, phase, window size].
 
 Sets are addressed as (array, slot, row) — never as views — see shared/recognition/bits.py.
@@ -339,8 +340,12 @@ def _push(par, prefix, bits, rset, rf, frames, row):
             rset[k, d + 1, w] = rset[k, d, w] & rset[n, d, w]
     rf[k, 4 * j] = q
 
-    # Pass 3: the log-probabilities. Position −1 is the new frame without an earlier-time
-    # constraint (stored in rf for the windows to come); positions 0..m−1 the current window.
+    # Pass 3: the probabilities. Position −1 is the new frame without an earlier-time
+    # constraint (its masses are stored in rf for the windows to come, with their log-sum);
+    # positions 0..m−1 are the current window. Masses are multiplied in linear space and logged
+    # once per product (folded into the log sum whenever it leaves [1e-200, 1e200], far from
+    # under/overflow), zero masses counted apart: log space, with one log instead of j.
+    eu = par[P_EPS] / (2.0 * math.pi)  # mass of x ± ε under U(−2π, 2π)
     m = count if count < n else n
     ll = 0.0
     qq = 0  # earlier-time constraint [qq, 1]; 0 = none, nb = empty
@@ -354,31 +359,37 @@ def _push(par, prefix, bits, rset, rf, frames, row):
                 slot += n
             qv = qq
         if i >= 0 and qq <= 0:
-            for d in range(j):
-                ll += rf[slot, 2 * j + d]
+            ll += rf[slot, 4 * j + 1]
         elif i >= 0 and qq >= nb:
             ll += j * lu
         else:
+            prod = 1.0
+            acc = 0.0
+            if i >= 0:
+                acc = rf[slot, 4 * j + 1]  # start from the stored sum; replace what the suffix changes
             for d in range(j):
+                if prod < 1e-200 or prod > 1e200:  # fold into the log sum long before under/overflow
+                    acc += math.log(prod)
+                    prod = 1.0
                 fa = rf[slot, 3 * j + d]
-                if fa >= nb or (i >= 0 and qv <= fa):
-                    # A_d is empty (uniform), or already lies in [qv, 1] (reuse the stored value)
+                if fa >= nb:  # A_d is empty: the uniform
                     if i < 0:
-                        rf[slot, 2 * j + d] = lu
-                    else:
-                        ll += rf[slot, 2 * j + d]
+                        rf[slot, 2 * j + d] = eu
+                        prod *= eu
                     continue
-                # log ∫ histogram of DOF d over (ulo, uhi) given time in A_d ∩ [qv, 1]: the count
-                # over a run of bins [b, e) is prefix row e minus row b, so the total is Σ over
-                # run ends − Σ over run starts, read off bit masks. Integer counts are summed
-                # exactly; only the fractional edge cells are scaled, so "no sample" is exactly 0.
+                if i >= 0 and qv <= fa:  # A_d already lies in [qv, 1]: the stored mass stands
+                    continue
+                # ∫ histogram of DOF d over (ulo, uhi) given time in A_d ∩ [qv, 1]: the count over
+                # a run of bins [b, e) is prefix row e minus row b, so the total is Σ over run ends
+                # − Σ over run starts, read off bit masks. Integer counts are summed exactly; only
+                # the fractional edge cells are scaled, so "no sample" is exactly 0.
                 ulo = rf[slot, d]
                 uhi = rf[slot, j + d]
-                value = lu
+                mass = eu  # if A_d ∩ [qv, 1] turns out empty
                 if uhi <= ulo:  # x ± ε lies outside the table: zero mass, unless the set is empty
                     for w in range(nw):
                         if rset[slot, d, w] & suffix_word(w, qv):
-                            value = floor
+                            mass = 0.0
                             break
                 else:
                     fl = min(int(ulo), cells - 1)
@@ -415,13 +426,33 @@ def _push(par, prefix, bits, rset, rf, frames, row):
                             ih += b0
                             ch += np.int64(prefix[d, e, fh + 1]) - b0
                             ends &= ends - U1
-                    if nbins > 0:  # else A_d ∩ [qv, 1] is empty: the uniform
+                    if nbins > 0:
                         cnt = float(ih - il) + ((uhi - fh) * ch - (ulo - fl) * cl)
-                        value = math.log(cnt / (nbins * per_bin)) if cnt > 0.0 else floor
+                        mass = cnt / (nbins * per_bin) if cnt > 0.0 else 0.0
                 if i < 0:
-                    rf[slot, 2 * j + d] = value
+                    rf[slot, 2 * j + d] = mass
+                    if mass > 0.0:
+                        prod *= mass
+                    else:
+                        acc += floor
                 else:
-                    ll += value
+                    old = rf[slot, 2 * j + d]
+                    if old == mass:
+                        continue
+                    # Swap the stored mass for the constrained one (old > 0 here unless the
+                    # constrained set is empty, which turns a zero into the uniform).
+                    if old > 0.0:
+                        if mass > 0.0:
+                            prod *= mass / old
+                        else:
+                            acc += floor - math.log(old)
+                    else:
+                        acc += math.log(mass) - floor
+            total = acc + math.log(prod)
+            if i < 0:
+                rf[slot, 4 * j + 1] = total
+            else:
+                ll += total
         if 0 <= i < m - 1:
             qs = int(rf[slot, 4 * j])
             if qs > qq:

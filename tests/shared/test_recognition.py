@@ -353,3 +353,18 @@ def test_authored_primitives_mostly_reject_each_other(strikes):
             rates[(name, other_name)] = float(clf.batch(frames).decision.mean())
     assert len(rates) >= 6
     assert max(rates.values()) <= 0.25, rates
+
+
+def test_many_dofs_do_not_underflow(cache):
+    # 200 DOFs of which most take values far outside the space: hundreds of uniform and floored
+    # terms in one frame must still add up in log space to a finite, exact total.
+    prim = synthetic_primitive("wide", 200, seed=22)
+    clf = Classifier(prim, n=2, cache_dir=cache, **SMALL)
+    good = performance(prim, prim.exemplar_adverbs[4], 10)
+    assert clf.batch(good).decision.all()
+    bad = good.copy()
+    bad[:, 0] = 9.0  # DOF 0 never there: every later variable of the frame is uniform
+    r = clf.batch(bad)
+    assert np.isfinite(r.log_likelihood_ratio).all()
+    assert r.log_likelihood_ratio[0] == pytest.approx(LOG_FLOOR - clf.log_uniform, abs=1e-6)
+    assert not r.decision.any()
