@@ -97,7 +97,7 @@ def _tables(par, tab):
     nw = int(par[P_W])
     cells = int(par[P_C])
     nbits = int(par[P_NBITS])
-    bits = numba.carray(address(tab, 0), (2, j, cells, nw))
+    bits = numba.carray(address(tab, 0), (j, cells, 3, nw))
     prefix = numba.carray(cast(address(tab, nbits), np.int32), (j, nb + 1, cells + 1))
     return prefix, bits
 
@@ -150,19 +150,18 @@ def time_set_into(par, bits, d, ulo, uhi, dst, k, r):
         c1 = cells - 1
     ncell = c1 - c0 + 1
     if ncell == span or ncell == span + 1:
-        # The usual case (2s or 2s + 1 cells): the window union from c0 and the last cell's set,
-        # which the window already contains when there are exactly 2s cells.
+        # The usual case (2s or 2s + 1 cells): the precomputed union of that many cells from c0.
         for w in range(nw):
-            dst[k, r, w] = bits[1, d, c0, w] | bits[0, d, c1, w]
+            dst[k, r, w] = bits[d, c0, ncell - span + 1, w]
         return
     while c0 <= c1:  # near the table edges after clamping
         if c1 - c0 + 1 >= span:
             for w in range(nw):
-                dst[k, r, w] |= bits[1, d, c0, w]
+                dst[k, r, w] |= bits[d, c0, 1, w]
             c0 += span
         else:
             for w in range(nw):
-                dst[k, r, w] |= bits[0, d, c0, w]
+                dst[k, r, w] |= bits[d, c0, 0, w]
             c0 += 1
 
 
@@ -304,19 +303,18 @@ def _push(par, prefix, bits, rset, rf, frames, row):
         c1 = min(int(math.ceil(uhi)) - 1, cells - 1)
         ncell = c1 - c0 + 1
         if ncell == span or ncell == span + 1:
-            # Usual case (2s or 2s + 1 cells): the window union from c0 and the last cell's set,
-            # which the window already contains when there are exactly 2s cells.
+            # Usual case (2s or 2s + 1 cells): the precomputed union of that many cells from c0.
             for w in range(nw):
-                rset[n, d, w] = bits[1, d, c0, w] | bits[0, d, c1, w]
+                rset[n, d, w] = bits[d, c0, ncell - span + 1, w]
         else:  # near the table edges after clamping
             while c0 <= c1:
                 if c1 - c0 + 1 >= span:
                     for w in range(nw):
-                        rset[n, d, w] |= bits[1, d, c0, w]
+                        rset[n, d, w] |= bits[d, c0, 1, w]
                     c0 += span
                 else:
                     for w in range(nw):
-                        rset[n, d, w] |= bits[0, d, c0, w]
+                        rset[n, d, w] |= bits[d, c0, 0, w]
                     c0 += 1
     # Pass 2: prefix intersections A_d, their first bins, and q = max_d first(T_d).
     q = 0

@@ -6,9 +6,10 @@ For every DOF d the samples (M mixing points × Ts times) are histogrammed over
 * ``prefix[d, b, c]`` (int32): number of samples with bin < b and cell < c — a 2-D prefix sum,
   so the sample count of any run of bins × cell range costs four loads. The probability mass of
   [x − ε, x + ε] integrates the histogram density (uniform within a cell), as §V-A prescribes.
-* ``bits[0, d, c]`` (uint64[W]): the time bins in which cell c holds a sample, and
-  ``bits[1, d, c]`` the union over cells c … c + 2·cells_per_epsilon − 1, so the time set of a
-  value x ± ε is the union of two or three words-wide loads.
+* ``bits[d, c, 0]`` (uint64[W]): the time bins in which cell c holds a sample; ``bits[d, c, 1]``
+  and ``bits[d, c, 2]`` the unions over the 2s and 2s + 1 cells from c (s = cells_per_epsilon),
+  side by side, so the time set of a value x ± ε (which covers 2s or 2s + 1 cells) is a single
+  load from one cache line.
 
 Usage::
 
@@ -35,7 +36,7 @@ from shared.recognition.sampling import SamplingSettings, sample_mixture_space
 log = logging.getLogger(__name__)
 
 #: Bump when the table layout or its math changes: old cache files are then rebuilt.
-TABLE_FORMAT = 1
+TABLE_FORMAT = 2
 DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[2] / ".cache" / "recognition"
 
 # Layout of the float64 parameter vector handed to the kernels (one cheap argument).
@@ -64,7 +65,7 @@ class Tables:
     inv_w: float  # 1 / cell width
     cells: int  # cells per DOF (padded to the widest DOF)
     prefix: np.ndarray  # int32 (j, B + 1, cells + 1)
-    bits: np.ndarray  # uint64 (2, j, cells, W)
+    bits: np.ndarray  # uint64 (j, cells, 3, W)
     par: np.ndarray  # float64 parameter vector, layout P_*
     build_s: float = 0.0
 
@@ -145,7 +146,9 @@ def tables_from_samples(values: np.ndarray, epsilon: float, settings: SamplingSe
     win = occ_bits.copy()
     for k in range(1, span):
         win[:, : cells - k] |= occ_bits[:, k:]
-    bits = np.ascontiguousarray(np.stack([occ_bits, win]))
+    win1 = win.copy()  # 2s + 1 cells
+    win1[:, : cells - span] |= occ_bits[:, span:]
+    bits = np.ascontiguousarray(np.stack([occ_bits, win, win1], axis=2))
     par = np.zeros(P_LO + j)
     par[P_J], par[P_B], par[P_W], par[P_C], par[P_SPAN] = j, nb, nb // 64, cells, span
     par[P_INV_W], par[P_EPS], par[P_LOG_UNIFORM] = inv_w, epsilon, log_uniform(epsilon)
@@ -198,7 +201,7 @@ def _load(path: Path, key: str, primitive: Primitive, epsilon: float, settings: 
         bits = np.ascontiguousarray(z["bits"], dtype=np.uint64)
         lo = np.ascontiguousarray(z["lo"], dtype=np.float64)
     j, nb, cells = len(primitive.dofs), settings.time_bins, int(par[P_C])
-    if prefix.shape != (j, nb + 1, cells + 1) or bits.shape != (2, j, cells, nb // 64) or par.shape != (P_LO + j,):
+    if prefix.shape != (j, nb + 1, cells + 1) or bits.shape != (j, cells, 3, nb // 64) or par.shape != (P_LO + j,):
         raise ValueError("array shapes do not match the settings")
     return Tables(key=key, dofs=list(primitive.dofs), epsilon=float(epsilon), settings=settings, lo=lo,
                   inv_w=float(par[P_INV_W]), cells=cells, prefix=prefix, bits=bits, par=par,
