@@ -21,7 +21,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,6 +63,8 @@ class ClassifierConfig(ServiceConfig):
     max_streams: int = field(default=1024, metadata={"help": "most streams tracked at once (memory bound)"})
     stream_timeout_s: float = field(default=60.0, metadata={"help": "forget a stream idle this long"})
     cache_dir: str | None = field(default=None, metadata={"help": "recognition table cache (default <repo>/.cache/recognition)"})
+    block_results: bool = field(default=False, metadata={"help": "results use congestion control BLOCK (a slow subscriber then "
+                                                                 "slows the classifier) instead of DROP"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -76,8 +78,8 @@ class ClassifierConfig(ServiceConfig):
                 raise ConfigError(f"{name} must be ≥ {low}, got {value}")
         if not 0.0 < self.epsilon_deg < 90.0:
             raise ConfigError(f"epsilon_deg must be in (0, 90), got {self.epsilon_deg}")
-        if not 0.0 <= self.threshold <= 1.0:
-            raise ConfigError(f"threshold must be in [0, 1], got {self.threshold}")
+        if not 0.0 <= self.threshold < 1.0:
+            raise ConfigError(f"threshold must be in [0, 1), got {self.threshold}")
         if self.overload not in OVERLOAD_POLICIES:
             raise ConfigError(f"overload must be one of {OVERLOAD_POLICIES}, got {self.overload!r}")
         if self.stream_timeout_s <= 0:
@@ -124,6 +126,7 @@ class ClassifierService(Service):
         self._subs: list[zenoh.Subscriber] = []
         self._workers: list[threading.Thread] = []
         self._rate_mark = (time.monotonic(), 0)
+        self._congestion = zenoh.CongestionControl.BLOCK if config.block_results else zenoh.CongestionControl.DROP
         for name in ("frames_in", "frames_classified", "results_published", "events_published", "dropped"):
             self.counters[name] = 0
 
@@ -222,7 +225,7 @@ class ClassifierService(Service):
                               f"{key} is ignored until one goes idle", key)
             return None
         state.extra["encoder"] = ResultEncoder(source, stream, self.primitive, self.clf.n)
-        state.extra["results"] = self.session.declare_publisher(result_key)
+        state.extra["results"] = self.session.declare_publisher(result_key, congestion_control=self._congestion)
         state.extra["events_key"] = keys.recognition_events(source, stream, self.primitive)
         self.log.info("new stream %s/%s", source, stream)
         return state
@@ -280,7 +283,8 @@ class ClassifierService(Service):
     def _event(self, state: StreamState, payload: bytes) -> None:
         events = state.extra.get("events")
         if events is None:
-            events = state.extra["events"] = self.session.declare_publisher(state.extra["events_key"])
+            events = state.extra["events"] = self.session.declare_publisher(state.extra["events_key"],
+                                                                            congestion_control=self._congestion)
         events.put(payload)
         self.counters["events_published"] += 1
 
@@ -338,12 +342,16 @@ class ClassifierService(Service):
             self._event(state, enc.event(seq_l[i], stamp_l[i], dec_l[i], prob_l[i]))
 
 
-def main(argv: Sequence[str] | None = None, *, classifier_factory: Callable | None = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(ClassifierConfig, argv, prog="ares classify")
     try:
         primitive = Primitive.load(resolve_primitive(cfg.primitive))
     except PrimitiveFileError as exc:
         print(f"ares classify: {exc}", file=sys.stderr)
         return 2
-    clf = (classifier_factory or build_classifier)(primitive, cfg)
+    try:
+        clf = build_classifier(primitive, cfg)
+    except ValueError as exc:  # e.g. a setting the recognition core rejects
+        print(f"ares classify: cannot build the classifier of {primitive.name}: {exc}", file=sys.stderr)
+        return 2
     return ClassifierService(cfg, clf).run()

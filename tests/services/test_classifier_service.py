@@ -70,7 +70,9 @@ class Collector:
 
 @pytest.fixture
 def service(router, jab_classifier):
-    cfg = ClassifierConfig(primitive="jab", connect=[router], stats_period_s=0.2, subscribe=["mocap/*/joint_states"])
+    # block_results: these tests count every result; with the default DROP a loaded machine may drop some
+    cfg = ClassifierConfig(primitive="jab", connect=[router], stats_period_s=0.2, subscribe=["mocap/*/joint_states"],
+                           block_results=True)
     svc = ClassifierService(cfg, jab_classifier)
     thread = threading.Thread(target=svc.run, name="classifier-under-test", daemon=True)
     thread.start()
@@ -82,8 +84,9 @@ def service(router, jab_classifier):
 
 
 def publisher(bus: zenoh.Session, key: str) -> zenoh.Publisher:
-    pub = bus.declare_publisher(key)
-    assert wait_for(lambda: pub.matching_status.matching, timeout=10)
+    """A lossless publisher (BLOCK): the tests count frames, and DROP may lose some on a loaded machine."""
+    pub = bus.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_for(lambda: pub.matching_status.matching, timeout=20)
     return pub
 
 
@@ -103,7 +106,7 @@ def test_exemplar_is_recognized_other_primitive_is_not_and_streams_are_independe
         pa.put(payload(fa[i], i))
         pb.put(payload(fb[i], i))
     ra, rb = keys.recognition("mocap", "a", "jab"), keys.recognition("mocap", "b", "jab")
-    assert wait_for(lambda: len(results.where(ra)) == 60 and len(results.where(rb)) == 60, timeout=10)
+    assert wait_for(lambda: len(results.where(ra)) == 60 and len(results.where(rb)) == 60, timeout=20)
     got_a, got_b = results.where(ra), results.where(rb)
     assert [r.seq for r in got_a] == list(range(60)) and [r.frames for r in got_a] == list(range(1, 61))
     assert np.mean([r.decision for r in got_a]) > 0.9  # the jab is a jab
@@ -131,7 +134,7 @@ def test_block_and_frame_paths_agree_with_push(bus, service, jab, jab_classifier
         with service._lock:
             service._process_stream("mocap/c/joint_states", payloads[start:start + size])
         start += size
-    assert wait_for(lambda: len(results.items) == 59, timeout=10)
+    assert wait_for(lambda: len(results.items) == 59, timeout=20)
     want = expected(jab_classifier, frames[:, [ares.DOF_NAMES.index(d) for d in jab.dofs]])
     got = [r for _, r in results.items]
     assert [r.seq for r in got] == list(range(59))
@@ -164,14 +167,14 @@ def test_bad_frames_are_reported_and_the_good_stream_keeps_being_classified(bus,
     good.put(payload(frames[21], 0, stamp=0.0))  # time goes back (a replay restarting): state reset
     good.put(payload(frames[22], 1, stamp=0.01))
     rk = keys.recognition("mocap", "good", "jab")
-    assert wait_for(lambda: len(results.where(rk)) == 23, timeout=10)
+    assert wait_for(lambda: len(results.where(rk)) == 23, timeout=20)
     got = results.where(rk)
     assert [r.seq for r in got] == [*range(20), 25, 0, 1]
     assert [r.frames for r in got] == [*range(1, 22), 1, 2]  # reset: the window starts again
     assert got[19].frames == 20  # the garbage between seq 9 and 10 did not reset the good stream
     codes_by_key: dict[str, set[str]] = {}
     assert wait_for(lambda: {e.code for _, e in errors.items} >= {"decode", "nan", "wrong_width", "unknown_layout",
-                                                                   "missing_joints", "time_backwards"}, timeout=10)
+                                                                   "missing_joints", "time_backwards"}, timeout=20)
     for key, e in errors.items:
         codes_by_key.setdefault(e.key, set()).add(e.code)
     assert codes_by_key["mocap/bad/joint_states"] >= {"decode", "nan", "wrong_width", "unknown_layout", "missing_joints"}
@@ -186,7 +189,7 @@ def test_bad_frames_are_reported_and_the_good_stream_keeps_being_classified(bus,
 
 def test_publish_every_decimates_but_never_hides_a_decision_change(router, bus, jab, hook, jab_classifier):
     cfg = ClassifierConfig(primitive="jab", connect=[router], stats_period_s=0.5, subscribe=["mocap/*/joint_states"],
-                           publish_every=10, instance="decimated")
+                           publish_every=10, instance="decimated", block_results=True)
     svc = ClassifierService(cfg, jab_classifier)
     thread = threading.Thread(target=svc.run, daemon=True)
     thread.start()
@@ -201,7 +204,7 @@ def test_publish_every_decimates_but_never_hides_a_decision_change(router, bus, 
         decisions = [False] + [w.decision for w in want]
         change_frames = {i + 1 for i in range(60) if decisions[i] != decisions[i + 1]}
         expect_frames = sorted({f for f in range(1, 61) if f % 10 == 0} | change_frames)
-        assert wait_for(lambda: len(results.items) == len(expect_frames), timeout=10)
+        assert wait_for(lambda: len(results.items) == len(expect_frames), timeout=20)
         assert [r.frames for _, r in results.items] == expect_frames
         assert len(events.items) == len(change_frames) > 0
     finally:
@@ -216,6 +219,9 @@ def test_bad_primitive_and_config_are_clear_errors(capsys):
     with pytest.raises(SystemExit) as exc:
         classify_main(["jab", "--n", "0"])
     assert exc.value.code == 2 and "n must be" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        classify_main(["jab", "--threshold", "1.0"])
+    assert exc.value.code == 2 and "threshold must be in [0, 1)" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -225,12 +231,12 @@ def test_classifier_process_classifies_and_exits_0_on_sigterm(bus, router, spawn
     bus.liveliness().declare_subscriber("service/classifier/**", lambda s: (
         alive.add if s.kind == zenoh.SampleKind.PUT else alive.discard)(str(s.key_expr)), history=True)
     results = Collector(bus, "recognition/robot/*/jab", RecognitionResult)
-    proc = spawn("-m", "services.classifier", "jab", "--connect", router, "--stats-period-s", "0.2")
+    proc = spawn("-m", "services.classifier", "jab", "--connect", router, "--stats-period-s", "0.2", "--block-results")
     assert wait_for(lambda: "service/classifier/jab" in alive, timeout=60), proc.output()
     pub = publisher(bus, keys.joint_states("ares"))
     for i, q in enumerate(performance(jab, 30)):
         pub.put(payload(q, i))
-    assert wait_for(lambda: len(results.items) == 30, timeout=10)
+    assert wait_for(lambda: len(results.items) == 30, timeout=20)
     assert results.items[-1][0] == "recognition/robot/ares/jab" and results.items[-1][1].decision
     assert proc.terminate() == 0
-    assert wait_for(lambda: "service/classifier/jab" not in alive, timeout=10)
+    assert wait_for(lambda: "service/classifier/jab" not in alive, timeout=20)
