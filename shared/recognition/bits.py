@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from llvmlite import ir  # noqa: F401  (llvmlite is what the intrinsic below emits into)
 from numba.core import types
 from numba.core.extending import intrinsic
 from numba.cpython.unsafe.numbers import trailing_zeros

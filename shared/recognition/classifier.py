@@ -21,7 +21,7 @@ import numpy as np
 from shared.primitive import Primitive
 from shared.recognition import kernels
 from shared.recognition.sampling import SamplingSettings
-from shared.recognition.tables import Tables, load_or_build
+from shared.recognition.tables import load_or_build
 
 MAX_N = 64
 _push_frame = kernels.push_frame

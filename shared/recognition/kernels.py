@@ -46,8 +46,7 @@ from shared.recognition.bits import (
     popcount,
     suffix_word,
 )
-from shared.recognition.raw import address
-from shared.recognition.raw import cast
+from shared.recognition.raw import address, cast
 from shared.recognition.tables import (
     P_B,
     P_C,
