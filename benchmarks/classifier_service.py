@@ -7,7 +7,8 @@
    uses congestion control BLOCK by default: with Zenoh's default DROP, a sender whose tx
    thread is descheduled for over 1 ms drops frames even towards a subscriber that does
    nothing (measured on the shared 2-core machine at 20 kHz), which would measure the
-   machine's scheduling, not the classifier. ``--congestion drop`` runs the DROP variant.
+   machine's scheduling, not the classifier; the classifier's results then use BLOCK too
+   (``--block-results``). ``--congestion drop`` runs the all-DROP variant.
 2. Latency: five classifier processes, one stream at 1 kHz whose frames carry the publisher's
    CLOCK_MONOTONIC time as their stamp; latency = arrival time of each result - stamp.
 
@@ -216,7 +217,9 @@ def throughput(endpoint: str, session: zenoh.Session, stats: StatsWatch, files: 
                rates: list[int], streams: int, duration: float, extra: list[str],
                congestion: str) -> tuple[list[dict], int]:
     name = "jab"
-    proc = spawn(classifier_cmd(endpoint, files[name], "bench-tp", extra))
+    # lossless end to end (results BLOCK too): a shortfall shows as a lower sent rate, never as silent loss
+    proc = spawn(classifier_cmd(endpoint, files[name], "bench-tp",
+                                [*extra, "--block-results"] if congestion == "block" else extra))
     trials: list[dict] = []
     try:
         if not wait_until(lambda: "bench-tp" in stats.latest, 120):
