@@ -227,18 +227,23 @@ def throughput(endpoint: str, session: zenoh.Session, stats: StatsWatch, files: 
         best = 0
         for trial, rate in enumerate(rates):
             counter = ResultCounter(session, f"recognition/mocap/*/{name}")
-            before = {k: stats.counter("bench-tp", k) for k in ("frames_classified", "dropped", "frames_rejected")}
+            before = {k: stats.counter("bench-tp", k)
+                      for k in ("frames_classified", "dropped", "frames_rejected", "results_published")}
             sent = publish(endpoint, files[name], rate, streams, duration, prefix=f"t{trial}s", congestion=congestion)
             wait_until(lambda: stats.counter("bench-tp", "frames_classified") - before["frames_classified"] >= sent["sent"]
-                       and counter.count >= sent["sent"], 5.0)
+                       and counter.count >= stats.counter("bench-tp", "results_published") - before["results_published"],
+                       5.0)
             time.sleep(0.5)  # one more stats period
             after = {k: stats.counter("bench-tp", k) for k in before}
             counter.close()
             row = {"rate_target": rate, "rate_sent": round(sent["rate"]), "sent": sent["sent"],
                    "classified": after["frames_classified"] - before["frames_classified"],
-                   "dropped": after["dropped"] - before["dropped"], "results_received": counter.count}
-            row["ok"] = (row["dropped"] == 0 and row["classified"] == row["sent"] and row["results_received"] == row["sent"]
-                         and row["rate_sent"] >= 0.97 * rate)
+                   "dropped": after["dropped"] - before["dropped"],
+                   "results_published": after["results_published"] - before["results_published"],
+                   "results_received": counter.count}
+            # every frame classified, no gap, every published result delivered (one a frame unless decimated)
+            row["ok"] = (row["dropped"] == 0 and row["classified"] == row["sent"] and row["results_published"] > 0
+                         and row["results_received"] == row["results_published"] and row["rate_sent"] >= 0.97 * rate)
             trials.append(row)
             print(json.dumps(row), file=sys.stderr)
             if row["ok"]:
