@@ -353,10 +353,10 @@ class StreamTable:
         self._states[key] = state
         return True
 
-    def expire(self, now: float) -> list[str]:
-        """Forget streams idle for longer than the timeout; returns their keys."""
-        old = [k for k, s in self._states.items() if now - s.last_seen > self.idle_timeout_s]
-        for k in old:
+    def expire(self, now: float) -> list[tuple[str, StreamState]]:
+        """Forget streams idle for longer than the timeout; returns them (the caller frees their handles)."""
+        old = [(k, s) for k, s in self._states.items() if now - s.last_seen > self.idle_timeout_s]
+        for k, _ in old:
             del self._states[k]
         return old
 

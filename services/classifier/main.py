@@ -148,7 +148,8 @@ class ClassifierService(Service):
     def step(self) -> float:
         now = time.monotonic()
         with self._lock:
-            for key in self.table.expire(now):
+            for key, state in self.table.expire(now):
+                self._release(state)
                 self.log.info("stream %s idle for %.0f s: forgotten", key, self.cfg.stream_timeout_s)
             self.gauges["streams"] = float(len(self.table))
             self.gauges["layouts"] = float(len(self.mapper))
@@ -165,9 +166,13 @@ class ClassifierService(Service):
             worker.join(5.0)
         with self._lock:
             for state in self.table.values():
-                for pub in state.extra.values():
-                    if isinstance(pub, zenoh.Publisher):
-                        pub.undeclare()
+                self._release(state)
+
+    @staticmethod
+    def _release(state: StreamState) -> None:
+        for handle in state.extra.values():
+            if isinstance(handle, zenoh.Publisher):
+                handle.undeclare()
 
     def publish_stats(self) -> None:
         with self._lock:

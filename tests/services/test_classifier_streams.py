@@ -8,7 +8,7 @@ import pytest
 from shared import ares
 from shared.codec import CodecError, JointState, LayoutRegistry, decode_message, encode_joint_state
 from shared.messages import DecisionEvent, RecognitionResult
-from shared.streams import (LayoutMapper, ResultEncoder, StreamState, advance, decode_block, decode_single,
+from shared.streams import (LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block, decode_single,
                             error_code, split_segments)
 
 DOFS = ["r_shoulder_x", "r_shoulder_y", "r_elbow_y", "spine_16_z"]
@@ -124,3 +124,12 @@ def test_layout_mapper_is_bounded():
     for i in range(5):
         mapper.plan(reg.register(["a", f"b{i}"]))
     assert len(mapper) == 3
+
+
+def test_stream_table_is_bounded_and_expires_idle_streams():
+    table = StreamTable(max_streams=2, idle_timeout_s=10.0)
+    assert table.add("a", StreamState("r", "a", last_seen=0.0)) and table.add("b", StreamState("r", "b", last_seen=5.0))
+    assert not table.add("c", StreamState("r", "c"))  # full: the caller reports too_many_streams
+    expired = table.expire(now=12.0)
+    assert [k for k, _ in expired] == ["a"] and len(table) == 1 and table.get("b") is not None
+    assert table.add("c", StreamState("r", "c", last_seen=12.0))
