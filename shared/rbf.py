@@ -17,6 +17,14 @@ import numpy as np
 import numba
 
 DEFAULT_RBF_COUNT = 25
+#: Relative singular-value cutoff of the least-squares fit. None = numpy's machine-precision
+#: default, the exact minimum-norm solution of eq. 6. The basis of eqs. 1–4 is badly conditioned
+#: (κ ≈ 8e9 for k = 25, because σ is used unsquared and neighbouring kernels overlap a lot), so
+#: on dense or noisy segments that solution has large cancelling coefficients (up to ~1e7 seen
+#: on 1 kHz-resampled mocap). They evaluate correctly (blending is linear), but a caller that
+#: wants coefficients close to the joint angles can pass e.g. rcond=1e-5: smooth trajectories
+#: then fit within ~1e-9 rad² instead of ~1e-15.
+DEFAULT_RCOND: float | None = None
 
 
 def rbf_centers(k: int) -> np.ndarray:
@@ -69,11 +77,12 @@ def normalize_time(times: np.ndarray) -> np.ndarray:
     return (times - times[0]) / (times[-1] - times[0])
 
 
-def fit_coefficients(t: np.ndarray, values: np.ndarray, k: int = DEFAULT_RBF_COUNT) -> np.ndarray:
+def fit_coefficients(t: np.ndarray, values: np.ndarray, k: int = DEFAULT_RBF_COUNT,
+                     rcond: float | None = DEFAULT_RCOND) -> np.ndarray:
     """Eqs. 5–6: least-squares RBF coefficients, shape (dofs, k), for values of shape (n, dofs).
 
-    Solved with ``numpy.linalg.lstsq`` (SVD), never by forming (XᵀX)⁻¹, so ill-conditioned
-    bases still give the minimum-norm least-squares answer. A 1-D ``values`` is one DOF.
+    Solved with ``numpy.linalg.lstsq`` (SVD), never by forming (XᵀX)⁻¹; singular values below
+    ``rcond`` × the largest are dropped (see DEFAULT_RCOND). A 1-D ``values`` is one DOF.
     """
     values = np.asarray(values, dtype=np.float64)
     one_dof = values.ndim == 1
@@ -89,7 +98,7 @@ def fit_coefficients(t: np.ndarray, values: np.ndarray, k: int = DEFAULT_RBF_COU
     if not np.all(np.isfinite(values)):
         raise ValueError("values contain NaN or inf")
     basis = basis_matrix(t, k)
-    coeffs, *_ = np.linalg.lstsq(basis, values, rcond=None)
+    coeffs, *_ = np.linalg.lstsq(basis, values, rcond=rcond)
     coeffs = np.ascontiguousarray(coeffs.T)
     return coeffs[0] if one_dof else coeffs
 
@@ -105,11 +114,12 @@ def evaluate(coefficients: np.ndarray, t: np.ndarray) -> np.ndarray:
     return values[:, 0] if one_dof else values
 
 
-def fit_trajectory(times: np.ndarray, values: np.ndarray, k: int = DEFAULT_RBF_COUNT) -> tuple[np.ndarray, float]:
+def fit_trajectory(times: np.ndarray, values: np.ndarray, k: int = DEFAULT_RBF_COUNT,
+                   rcond: float | None = DEFAULT_RCOND) -> tuple[np.ndarray, float]:
     """Time-normalize and fit a sampled trajectory; returns (coefficients, duration in the units of times)."""
     times = np.asarray(times, dtype=np.float64)
     t = normalize_time(times)
-    return fit_coefficients(t, values, k), float(times[-1] - times[0])
+    return fit_coefficients(t, values, k, rcond), float(times[-1] - times[0])
 
 
 def _check_k(k: int) -> None:

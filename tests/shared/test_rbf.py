@@ -65,3 +65,17 @@ def test_normalize_time_and_fit_trajectory():
 def test_bad_inputs_raise_clear_errors(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_coefficients_stay_well_scaled_on_dense_segments():
+    # Dense samples (like 1 kHz-resampled mocap): the exact minimum-norm fit has large cancelling
+    # coefficients; a truncated fit keeps them near the joint angles, still far inside 1e-6 rad².
+    t = np.linspace(0, 1, 1000)
+    y = smooth(1000, 12, seed=9)
+    plain = rbf.fit_coefficients(t, y, 25)
+    truncated = rbf.fit_coefficients(t, y, 25, rcond=1e-5)
+    assert np.abs(plain).max() > 100 * np.abs(y).max()
+    assert np.abs(truncated).max() < 2 * np.abs(y).max()
+    assert ((rbf.evaluate(truncated, t) - y) ** 2).mean(axis=0).max() < 1e-8
+    noisy = y[:, :4] + np.random.default_rng(5).normal(0, 0.01, (1000, 4))
+    assert np.abs(rbf.fit_coefficients(t, noisy, 25, rcond=1e-5)).max() < 1e-4 * np.abs(rbf.fit_coefficients(t, noisy, 25)).max()
