@@ -185,13 +185,13 @@ class ClassifierService(Service):
         while True:
             try:
                 batch = [handler.recv()]
+                while len(batch) < limit:
+                    sample = handler.try_recv()
+                    if sample is None:
+                        break
+                    batch.append(sample)
             except zenoh.ZError:
-                return  # subscriber undeclared: shutting down
-            while len(batch) < limit:
-                sample = handler.try_recv()
-                if sample is None:
-                    break
-                batch.append(sample)
+                return  # subscriber undeclared: shutting down (frames still queued are not classified)
             try:
                 with self._lock:
                     self.process(batch)
