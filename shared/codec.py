@@ -28,6 +28,8 @@ from typing import TypeVar
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from shared.jsonmodel import format_validation_error
+
 MAGIC = b"AJ"
 VERSION = 1
 KIND_STATE = 0
@@ -258,11 +260,7 @@ def decode_message(cls: type[M], payload: bytes | str) -> M:
     try:
         return cls.model_validate_json(payload)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(x) for x in e['loc']) or '<root>'}: {e['msg'].removeprefix('Value error, ')}"
-            for e in exc.errors()
-        )
-        raise CodecError(f"invalid {cls.__name__}: {problems}") from None
+        raise CodecError(f"invalid {cls.__name__}: {format_validation_error(exc)}") from None
 
 
 # The robot's own layout is known to every process without an announcement.

@@ -21,10 +21,11 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from shared import rbf
 from shared.interpolation import AdverbInterpolator
+from shared.jsonmodel import load_json_model, parse_json_model
 
 NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -123,23 +124,11 @@ class Primitive(_Strict):
     # ----------------------------------------------------------------------------------- I/O
     @classmethod
     def load(cls, path: str | Path) -> Primitive:
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise PrimitiveFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-        return cls.from_json(text, origin=str(path))
+        return load_json_model(cls, path, PrimitiveFileError)
 
     @classmethod
     def from_json(cls, text: str | bytes, origin: str = "<primitive>") -> Primitive:
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PrimitiveFileError(f"{origin}: not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            raise PrimitiveFileError(f"{origin}: {format_validation_error(exc)}") from None
+        return parse_json_model(cls, text, origin, PrimitiveFileError)
 
     def to_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), indent=1) + "\n"
@@ -200,13 +189,3 @@ class Primitive(_Strict):
 
     def exemplar_trajectory(self, index: int, t: np.ndarray) -> np.ndarray:
         return rbf.evaluate(self.coefficient_array[index], t)
-
-
-def format_validation_error(exc: ValidationError) -> str:
-    """One line per problem, each naming the field path, e.g. ``exemplars.3.duration_s: ...``."""
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(x) for x in err["loc"])
-        msg = err["msg"].removeprefix("Value error, ")
-        parts.append(f"{loc}: {msg}" if loc else msg)
-    return "; ".join(parts)

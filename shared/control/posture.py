@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from shared.control.profiles import min_jerk
-from shared.primitive import format_validation_error
+from shared.jsonmodel import load_json_model
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 DEFAULT_GUARD_PATH = Path(__file__).resolve().parents[2] / "models" / "primitives" / "guard.json"
@@ -54,15 +54,7 @@ class Posture(BaseModel):
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_GUARD_PATH) -> Posture:
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise PostureFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-        try:
-            return cls.model_validate_json(text)
-        except ValidationError as exc:
-            raise PostureFileError(f"{path}: {format_validation_error(exc)}") from None
+        return load_json_model(cls, path, PostureFileError)
 
     def to_json(self) -> str:
         return self.model_dump_json(indent=1) + "\n"

@@ -14,18 +14,18 @@ Usage::
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared import ares, rbf
 from shared.mocap import read_motion
 from shared.mocap.retarget import Retargeter
 from shared.mocap.skeletons import resolve_map
-from shared.primitive import NAME_PATTERN, Adverb, Exemplar, Precondition, Primitive, format_validation_error
+from shared.jsonmodel import load_json_model
+from shared.primitive import NAME_PATTERN, Adverb, Exemplar, Precondition, Primitive
 
 EFFECTOR_ADVERBS = ("target_x", "target_y", "target_z")
 
@@ -80,17 +80,7 @@ class SegmentFile(_Strict):
 
     @classmethod
     def load(cls, path: str | Path) -> SegmentFile:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise SegmentFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
-        except json.JSONDecodeError as exc:
-            raise SegmentFileError(f"{path}: not valid JSON: line {exc.lineno}: {exc.msg}") from None
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            raise SegmentFileError(f"{path}: {format_validation_error(exc)}") from None
+        return load_json_model(cls, path, SegmentFileError)
 
 
 def mirror_q(q: np.ndarray) -> np.ndarray:

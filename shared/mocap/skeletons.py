@@ -15,16 +15,15 @@ Usage::
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared import ares
 from shared.mocap.motion import Motion, Skeleton
-from shared.primitive import format_validation_error
+from shared.jsonmodel import load_json_model
 
 SKELETONS_DIR = Path(__file__).resolve().parents[2] / "models" / "skeletons"
 AXIS_VECTORS = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
@@ -91,17 +90,7 @@ class SkeletonMap(_Strict):
     # ------------------------------------------------------------------ I/O
     @classmethod
     def load(cls, path: str | Path) -> SkeletonMap:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise SkeletonMapError(f"{path}: cannot read: {exc.strerror or exc}") from None
-        except json.JSONDecodeError as exc:
-            raise SkeletonMapError(f"{path}: not valid JSON: line {exc.lineno}: {exc.msg}") from None
-        try:
-            return cls.model_validate({**data, "origin": str(path)})
-        except ValidationError as exc:
-            raise SkeletonMapError(f"{path}: {format_validation_error(exc)}") from None
+        return load_json_model(cls, path, SkeletonMapError, extra={"origin": str(Path(path))})
 
     # ------------------------------------------------------------------ geometry
     @property

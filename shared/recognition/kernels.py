@@ -40,7 +40,6 @@ from shared.recognition.bits import (
     U1,
     ZERO,
     ctz,
-    first_bit,
     is_empty,
     median_bit,
     popcount,

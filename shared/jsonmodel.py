@@ -1,0 +1,57 @@
+"""Reading JSON files into pydantic models with errors that name the file and the bad field.
+
+The one place for it: primitive files, postures, skeleton maps and segment files all load here.
+
+Usage::
+
+    primitive = load_json_model(Primitive, "models/primitives/jab.json", PrimitiveFileError)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """One clause per problem, each naming the field path, e.g. ``exemplars.3.duration_s: ...``."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(x) for x in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc else msg)
+    return "; ".join(parts)
+
+
+def parse_json_model(cls: type[M], text: str | bytes, origin: str, error: type[Exception],
+                     extra: dict[str, Any] | None = None) -> M:
+    """Parse JSON text and validate it as ``cls``; raise ``error("<origin>: <what is wrong>")``.
+
+    ``extra`` keys are merged into a top-level object before validation (e.g. where it came from).
+    """
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{origin}: not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    if extra and isinstance(data, dict):
+        data = {**data, **extra}
+    try:
+        return cls.model_validate(data)
+    except ValidationError as exc:
+        raise error(f"{origin}: {format_validation_error(exc)}") from None
+
+
+def load_json_model(cls: type[M], path: str | Path, error: type[Exception],
+                    extra: dict[str, Any] | None = None) -> M:
+    """Read a JSON file and validate it as ``cls``; every failure is ``error`` naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+    return parse_json_model(cls, text, str(path), error, extra)
