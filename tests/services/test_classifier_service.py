@@ -127,6 +127,11 @@ def test_exemplar_is_recognized_other_primitive_is_not_and_streams_are_independe
 def test_block_and_frame_paths_agree_with_push(bus, service, jab, jab_classifier):
     """Batches of 1..30 frames of one stream (frame path below 4, block path above) give push's results."""
     results = Collector(bus, "recognition/mocap/c/jab", RecognitionResult)
+    # Frames go straight into the service here, not over the bus, so nothing orders them after
+    # the subscription's arrival at the service's session: wait until it has arrived.
+    probe = service.session.declare_publisher("recognition/mocap/c/jab")
+    assert wait_for(lambda: probe.matching_status.matching, timeout=10)
+    probe.undeclare()
     frames = performance(jab, frames=59)
     payloads = [payload(q, i, inline=(i == 20)) for i, q in enumerate(frames)]
     start = 0
