@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -24,6 +25,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from services.demo.stack import REPO, Stack
 from services.perform.main import perform
@@ -104,7 +106,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     obs = Observations()
     summary: dict = {"out": str(out), "movements": [], "mocap": None}
 
-    stack = Stack(args.endpoint, out / "logs")
+    try:
+        stack = Stack(args.endpoint, out / "logs")
+    except zenoh.ZError as exc:
+        print(f"ares demo: cannot start the demo's router on {args.endpoint} ({exc}).\n"
+              "Is another router or demo running there? Pass --endpoint tcp/127.0.0.1:<free port>.", file=sys.stderr)
+        return 2
     status = 0
     try:
         stack.session.declare_subscriber(keys.events("ares"), obs.on_event)
