@@ -39,6 +39,7 @@ FLAG_NAMES = 2
 FLAG_GAINS = 4
 # magic, version, kind, flags, pad, count, seq, stamp, layout id, source frame
 _HEADER = struct.Struct("<2sBBBxHqdQq")
+HEADER = _HEADER  # public for block decoders that must not redefine the layout (shared.streams)
 _U8 = struct.Struct("<B")
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
@@ -192,6 +193,34 @@ def _encode(kind: int, names: Sequence[str], positions: np.ndarray, extra: np.nd
         parts.append(ext.tobytes())
     header = _HEADER.pack(MAGIC, VERSION, kind, flags, n, int(seq), float(stamp), layout_id(names), int(frame))
     return header + b"".join(parts)
+
+
+def frame_offsets(payload: bytes) -> tuple[int, int, int, int, int]:
+    """(layout id, flags, joint count, positions offset, expected size) of a joint-state payload.
+
+    Walks the variable-length header without decoding strings or arrays, for decoders that read
+    many frames of one layout at once (shared.streams); raises CodecError like the full decoder.
+    """
+    size = len(payload)
+    if size < _HEADER.size + 3:
+        raise CodecError(f"payload of {size} bytes is shorter than a joint frame header ({_HEADER.size + 3} bytes)")
+    magic, version, kind, flags, n, _seq, _stamp, lid, _frame = _HEADER.unpack_from(payload, 0)
+    if magic != MAGIC:
+        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
+    if version != VERSION:
+        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
+    if kind != KIND_STATE:
+        raise CodecError(f"joint frame kind {kind} is not a joint state")
+    off = _HEADER.size + 1 + payload[_HEADER.size]
+    if off + 2 > size:
+        raise CodecError("truncated joint frame header (stream name)")
+    off += 2 + int.from_bytes(payload[off:off + 2], "little")
+    if flags & FLAG_NAMES:
+        if off + 4 > size:
+            raise CodecError("truncated joint frame header (names)")
+        off += 4 + int.from_bytes(payload[off:off + 4], "little")
+    extra = 2 if flags & (FLAG_VELOCITIES | FLAG_GAINS) else 1
+    return lid, flags, n, off, off + 8 * n * extra
 
 
 def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfinite: bool):

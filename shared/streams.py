@@ -28,11 +28,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared import codec
-from shared.codec import (FLAG_GAINS, FLAG_NAMES, FLAG_VELOCITIES, KIND_STATE, LAYOUTS, MAGIC, VERSION,
-                          CodecError, LayoutRegistry, NonFiniteError, UnknownLayoutError)
+from shared.codec import (FLAG_GAINS, FLAG_NAMES, FLAG_VELOCITIES, LAYOUTS, CodecError, frame_offsets,
+                           LayoutRegistry, NonFiniteError, UnknownLayoutError)
 
 # The codec's fixed header; reused (not redefined) so the fast path can never drift from it.
-_HEADER: struct.Struct = codec._HEADER  # noqa: SLF001
+_HEADER: struct.Struct = codec.HEADER
 _HDR = _HEADER.size
 # Frames share one decode when these header bytes agree (see _uniform): magic, version, kind,
 # flags, count (0:8), layout id (24:32) and the stream/source names; seq, stamp, frame vary.
@@ -102,37 +102,13 @@ class Block:
         return int(self.seq.shape[0])
 
 
-def _frame_offsets(payload: bytes) -> tuple[int, int, int, int, int]:
-    """(layout id, flags, joint count, positions offset, expected size) of one payload; raises CodecError."""
-    size = len(payload)
-    if size < _HDR + 3:
-        raise CodecError(f"payload of {size} bytes is shorter than a joint frame header ({_HDR + 3} bytes)")
-    magic, version, kind, flags, n, _seq, _stamp, lid, _frame = _HEADER.unpack_from(payload, 0)
-    if magic != MAGIC:
-        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
-    if version != VERSION:
-        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
-    if kind != KIND_STATE:
-        raise CodecError(f"joint frame kind {kind} is not a joint state")
-    off = _HDR + 1 + payload[_HDR]
-    if off + 2 > size:
-        raise CodecError("truncated joint frame header (stream name)")
-    off += 2 + int.from_bytes(payload[off:off + 2], "little")
-    if flags & FLAG_NAMES:
-        if off + 4 > size:
-            raise CodecError("truncated joint frame header (names)")
-        off += 4 + int.from_bytes(payload[off:off + 4], "little")
-    extra = 2 if flags & (FLAG_VELOCITIES | FLAG_GAINS) else 1
-    return lid, flags, n, off, off + 8 * n * extra
-
-
 class _WidthError(CodecError):
     pass
 
 
 def _decode_one(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.ndarray]:
     """Slow path: one frame through the codec; raises CodecError subclasses (see decode_block)."""
-    _lid, _flags, n, _off, need = _frame_offsets(payload)
+    _lid, _flags, n, _off, need = frame_offsets(payload)
     if len(payload) != need:
         raise _WidthError(f"frame says {n} joints, which needs {need} bytes, but it has {len(payload)}")
     js = codec.decode_joint_state(payload, mapper.registry)
@@ -177,7 +153,7 @@ def decode_single(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.
     The per-frame twin of :func:`decode_block`, for streams that deliver a frame at a time:
     a few microseconds instead of the block path's fixed numpy overhead.
     """
-    lid, flags, n, off, need = _frame_offsets(payload)
+    lid, flags, n, off, need = frame_offsets(payload)
     if flags & FLAG_NAMES or need != len(payload):
         return _decode_one(payload, mapper)
     plan = mapper.plan(lid)
@@ -231,7 +207,7 @@ def decode_block(payloads: Sequence[bytes], mapper: LayoutMapper) -> Block:
         run = payloads[i:k]
         i = k
         try:
-            lid, flags, n, off, need = _frame_offsets(run[0])
+            lid, flags, n, off, need = frame_offsets(run[0])
         except CodecError:
             slow(run)
             continue
