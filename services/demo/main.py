@@ -39,7 +39,7 @@ from shared.service import setup_logging
 log = logging.getLogger("ares.demo")
 PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
 PRIMITIVES_DIR = REPO / "models" / "primitives"
-DEFAULT_MOCAP = REPO.parent / "shared" / "mocap" / "bandai-namco-1" / "dataset-1_punch_normal_001.bvh"
+DEFAULT_MOCAP = REPO.parent / "shared" / "mocap" / "bandai-namco-1" / "dataset-1_punch_normal_002.bvh"
 
 
 @dataclass
