@@ -59,16 +59,17 @@ def main() -> dict:
     coeffs = RNG.normal(0, 1, (9, 12 * k))
     interp = AdverbInterpolator(grid, coeffs)
     out = np.empty(12 * k)
-    queries = [RNG.dirichlet(np.ones(9)) @ grid for _ in range(64)]  # points inside the exemplar hull
-    for q in queries:
+    # A fresh adverb point for every call, prepared beforehand so the timed loop is just the calls.
+    queries = [RNG.dirichlet(np.ones(9)) @ grid for _ in range(20000)]  # points inside the exemplar hull
+    for q in queries[:64]:
         interp(q, out)  # warm-up / compile
-    i = [0]
-
-    def one() -> None:
-        interp(queries[i[0] & 63], out)
-        i[0] += 1
-
-    interp_s = median_time(one, repeats=9, inner=20000)
+    samples = []
+    for _ in range(9):
+        t0 = time.perf_counter()
+        for q in queries:
+            interp(q, out)
+        samples.append((time.perf_counter() - t0) / len(queries))
+    interp_s = float(np.median(samples))
     return {
         "rbf_k": k,
         "rbf_mse_max_rad2": worst_mse,

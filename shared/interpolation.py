@@ -267,19 +267,19 @@ def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
         if u[a] < -margin - 1e-12 or u[a] > hi + 1e-12:
             return 2
 
+    # Branch-free: a degenerate axis has an all-zero linear row and a zero "active" factor.
     for i in range(n):
         w[i] = blob[o_linear + i]
     for a in range(s):
-        if blob[o_active + a] > 0.5:
-            row = o_linear + (a + 1) * n
-            for i in range(n):
-                w[i] += blob[row + i] * u[a]
+        row = o_linear + (a + 1) * n
+        ua = u[a]
+        for i in range(n):
+            w[i] += blob[row + i] * ua
     for j in range(n):
         d2 = 0.0
         for a in range(s):
-            if blob[o_active + a] > 0.5:
-                d = u[a] - blob[o_unit + j * s + a]
-                d2 += d * d
+            d = (u[a] - blob[o_unit + j * s + a]) * blob[o_active + a]
+            d2 += d * d
         r = np.sqrt(d2) / radius
         if r < 1.0:
             q = 1.0 - r
