@@ -195,6 +195,13 @@ def _encode(kind: int, names: Sequence[str], positions: np.ndarray, extra: np.nd
     return header + b"".join(parts)
 
 
+def _check_magic(magic: bytes, version: int) -> None:
+    if magic != MAGIC:
+        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
+    if version != VERSION:
+        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
+
+
 def frame_offsets(payload: bytes) -> tuple[int, int, int, int, int]:
     """(layout id, flags, joint count, positions offset, expected size) of a joint-state payload.
 
@@ -205,10 +212,7 @@ def frame_offsets(payload: bytes) -> tuple[int, int, int, int, int]:
     if size < _HEADER.size + 3:
         raise CodecError(f"payload of {size} bytes is shorter than a joint frame header ({_HEADER.size + 3} bytes)")
     magic, version, kind, flags, n, _seq, _stamp, lid, _frame = _HEADER.unpack_from(payload, 0)
-    if magic != MAGIC:
-        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
-    if version != VERSION:
-        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
+    _check_magic(magic, version)
     if kind != KIND_STATE:
         raise CodecError(f"joint frame kind {kind} is not a joint state")
     off = _HEADER.size + 1 + payload[_HEADER.size]
@@ -229,10 +233,7 @@ def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfini
     if size < _HEADER.size:
         raise CodecError(f"payload of {size} bytes is shorter than the {_HEADER.size}-byte joint frame header")
     magic, version, kind, flags, n, seq, stamp, lid, frame = _HEADER.unpack_from(buf, 0)
-    if magic != MAGIC:
-        raise CodecError(f"not a joint frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
-    if version != VERSION:
-        raise CodecError(f"unsupported joint frame version {version} (this build reads {VERSION})")
+    _check_magic(magic, version)
     if kind not in (KIND_STATE, KIND_COMMAND):
         raise CodecError(f"unknown joint frame kind {kind}")
     off = _HEADER.size
