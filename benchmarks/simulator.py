@@ -27,7 +27,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from services.simulator.physics import Physics  # noqa: E402
+from shared.physics import Physics  # noqa: E402
 from shared import ares, keys  # noqa: E402
 from shared.bus import client_config, open_router, open_session  # noqa: E402
 from shared.codec import JointCommand, decode_joint_state, encode_joint_command  # noqa: E402

@@ -28,8 +28,8 @@ from shared.codec import (CodecError, JointState, LayoutAnnouncer, NonFiniteErro
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.service import Service
 
-from services.simulator.pacing import Pacer
-from services.simulator.physics import CommandError, Physics
+from shared.pacing import Pacer
+from shared.physics import CommandError, Physics
 
 
 @dataclass

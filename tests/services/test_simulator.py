@@ -14,8 +14,8 @@ import pytest
 import zenoh
 
 from services.simulator.main import SimConfig, Simulator
-from services.simulator.pacing import Pacer
-from services.simulator.physics import CommandError, Physics
+from shared.pacing import Pacer
+from shared.physics import CommandError, Physics
 from shared import ares, keys
 from shared.codec import (FLAG_NAMES, JointCommand, LayoutRegistry, decode_joint_state, decode_message,
                           encode_joint_command)
