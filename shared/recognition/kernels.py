@@ -164,6 +164,36 @@ def time_set_into(par, bits, d, ulo, uhi, dst, k, r):
 
 
 @numba.njit(**_INLINE)
+def _word_runs(prefix, d, x, prev, nxt, base, fl, fh, il, cl, ih, ch):
+    """Add one 64-bin word's runs to the prefix-sum tallies of DOF d (cells fl, fh).
+
+    The count over a run of bins [b, e) is prefix row e minus row b, so each run start subtracts
+    and each run end adds; ``prev``/``nxt`` are the neighbouring words, so runs may cross words.
+    """
+    starts = x & ~((x << U1) | (prev >> np.uint64(63)))  # first bin of each run
+    ends = x & ~((x >> U1) | (nxt << np.uint64(63)))  # last bin of each run
+    while starts != ZERO:
+        b = base + ctz(starts)
+        a0 = np.int64(prefix[d, b, fl])
+        b0 = np.int64(prefix[d, b, fh])
+        il -= a0
+        cl -= np.int64(prefix[d, b, fl + 1]) - a0
+        ih -= b0
+        ch -= np.int64(prefix[d, b, fh + 1]) - b0
+        starts &= starts - U1
+    while ends != ZERO:
+        e = base + ctz(ends) + 1
+        a0 = np.int64(prefix[d, e, fl])
+        b0 = np.int64(prefix[d, e, fh])
+        il += a0
+        cl += np.int64(prefix[d, e, fl + 1]) - a0
+        ih += b0
+        ch += np.int64(prefix[d, e, fh + 1]) - b0
+        ends &= ends - U1
+    return il, cl, ih, ch
+
+
+@numba.njit(**_INLINE)
 def log_mass(par, prefix, d, s, k, r, ulo, uhi):
     """log of the histogram mass of DOF d in cells (ulo, uhi) over the samples of the bins in
     the non-empty set s[k, r].
@@ -189,28 +219,8 @@ def log_mass(par, prefix, d, s, k, r, ulo, uhi):
         x = s[k, r, w]
         nxt = s[k, r, w + 1] if w + 1 < nw else ZERO
         nbins += popcount(x)
-        starts = x & ~((x << U1) | (prev >> np.uint64(63)))  # first bin of each run
-        ends = x & ~((x >> U1) | (nxt << np.uint64(63)))  # last bin of each run
+        il, cl, ih, ch = _word_runs(prefix, d, x, prev, nxt, w << 6, fl, fh, il, cl, ih, ch)
         prev = x
-        base = w << 6
-        while starts != ZERO:
-            b = base + ctz(starts)
-            a0 = np.int64(prefix[d, b, fl])
-            b0 = np.int64(prefix[d, b, fh])
-            il -= a0
-            cl -= np.int64(prefix[d, b, fl + 1]) - a0
-            ih -= b0
-            ch -= np.int64(prefix[d, b, fh + 1]) - b0
-            starts &= starts - U1
-        while ends != ZERO:
-            e = base + ctz(ends) + 1
-            a0 = np.int64(prefix[d, e, fl])
-            b0 = np.int64(prefix[d, e, fh])
-            il += a0
-            cl += np.int64(prefix[d, e, fl + 1]) - a0
-            ih += b0
-            ch += np.int64(prefix[d, e, fh + 1]) - b0
-            ends &= ends - U1
     count = float(ih - il) + ((uhi - fh) * ch - (ulo - fl) * cl)
     if count <= 0.0:
         return par[P_LOG_FLOOR]
@@ -400,28 +410,8 @@ def _push(par, prefix, bits, rset, rf, frames, row):
                         x = rset[slot, d, w] & suffix_word(w, qv)
                         nxt = (rset[slot, d, w + 1] & suffix_word(w + 1, qv)) if w + 1 < nw else ZERO
                         nbins += popcount(x)
-                        starts = x & ~((x << U1) | (prev >> np.uint64(63)))  # first bin of each run
-                        ends = x & ~((x >> U1) | (nxt << np.uint64(63)))  # last bin of each run
+                        il, cl, ih, ch = _word_runs(prefix, d, x, prev, nxt, w << 6, fl, fh, il, cl, ih, ch)
                         prev = x
-                        base = w << 6
-                        while starts != ZERO:
-                            b = base + ctz(starts)
-                            a0 = np.int64(prefix[d, b, fl])
-                            b0 = np.int64(prefix[d, b, fh])
-                            il -= a0
-                            cl -= np.int64(prefix[d, b, fl + 1]) - a0
-                            ih -= b0
-                            ch -= np.int64(prefix[d, b, fh + 1]) - b0
-                            starts &= starts - U1
-                        while ends != ZERO:
-                            e = base + ctz(ends) + 1
-                            a0 = np.int64(prefix[d, e, fl])
-                            b0 = np.int64(prefix[d, e, fh])
-                            il += a0
-                            cl += np.int64(prefix[d, e, fl + 1]) - a0
-                            ih += b0
-                            ch += np.int64(prefix[d, e, fh + 1]) - b0
-                            ends &= ends - U1
                     if nbins > 0:
                         cnt = float(ih - il) + ((uhi - fh) * ch - (ulo - fl) * cl)
                         mass = cnt / (nbins * per_bin) if cnt > 0.0 else 0.0
