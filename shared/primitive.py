@@ -28,6 +28,8 @@ from shared.interpolation import AdverbInterpolator
 from shared.jsonmodel import load_json_model, parse_json_model
 
 NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+#: Where the committed primitive files live; commands take a name from here or any path.
+PRIMITIVES_DIR = Path(__file__).resolve().parents[1] / "models" / "primitives"
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
@@ -189,3 +191,17 @@ class Primitive(_Strict):
 
     def exemplar_trajectory(self, index: int, t: np.ndarray) -> np.ndarray:
         return rbf.evaluate(self.coefficient_array[index], t)
+
+
+def resolve_primitive(arg: str, directory: Path = PRIMITIVES_DIR) -> Path:
+    """A primitive name (``jab``) or a path to its JSON file -> the file's path."""
+    path = Path(arg)
+    if path.suffix == ".json" or "/" in arg:
+        if not path.is_file():
+            raise PrimitiveFileError(f"{path}: no such primitive file")
+        return path
+    candidate = directory / f"{arg}.json"
+    if not candidate.is_file():
+        known = sorted(p.stem for p in directory.glob("*.json")) if directory.is_dir() else []
+        raise PrimitiveFileError(f"no primitive {arg!r} in {directory} (known: {', '.join(known) or 'none'})")
+    return candidate

@@ -30,14 +30,12 @@ import zenoh
 
 from shared import keys
 from shared.config import ConfigError, ServiceConfig, load_config
-from shared.primitive import Primitive, PrimitiveFileError
+from shared.primitive import Primitive, PrimitiveFileError, resolve_primitive
 from shared.service import Service
 from shared.codec import CodecError
 from shared.streams import (LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block,
                             decode_single, error_code, split_segments)
 
-REPO = Path(__file__).resolve().parents[2]
-PRIMITIVES_DIR = REPO / "models" / "primitives"
 OVERLOAD_POLICIES = ("backpressure", "drop-oldest")
 #: A stream's frames in one batch below this go frame by frame (push); from here on, as a block
 #: (one vectorized decode and one batch call; ~2 µs a frame against ~7 µs, but ~20 µs fixed).
@@ -84,20 +82,6 @@ class ClassifierConfig(ServiceConfig):
             raise ConfigError(f"overload must be one of {OVERLOAD_POLICIES}, got {self.overload!r}")
         if self.stream_timeout_s <= 0:
             raise ConfigError("stream_timeout_s must be > 0")
-
-
-def resolve_primitive(arg: str, directory: Path = PRIMITIVES_DIR) -> Path:
-    """A primitive name (``jab``) or a path to its JSON file -> the file's path."""
-    path = Path(arg)
-    if path.suffix == ".json" or "/" in arg:
-        if not path.is_file():
-            raise PrimitiveFileError(f"{path}: no such primitive file")
-        return path
-    candidate = directory / f"{arg}.json"
-    if not candidate.is_file():
-        known = sorted(p.stem for p in directory.glob("*.json")) if directory.is_dir() else []
-        raise PrimitiveFileError(f"no primitive {arg!r} in {directory} (known: {', '.join(known) or 'none'})")
-    return candidate
 
 
 def build_classifier(primitive: Primitive, cfg: ClassifierConfig):

@@ -32,10 +32,9 @@ from shared.control.feedforward import InverseDynamicsFeedforward
 from shared.control.posture import DefensivePosture, Posture, PostureFileError
 from shared.control.primitive_module import PlanSettings, PrimitiveModule
 from shared.messages import PerformRequest
-from shared.primitive import Primitive, PrimitiveFileError
+from shared.primitive import PRIMITIVES_DIR, Primitive, PrimitiveFileError
 from shared.service import Service
 
-PRIMITIVES_DIR = Path(__file__).resolve().parents[2] / "models" / "primitives"
 DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
 
 

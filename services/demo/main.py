@@ -33,12 +33,11 @@ from shared import keys
 from shared.codec import CodecError, decode_message
 from shared.config import DEFAULT_ENDPOINT
 from shared.messages import ControllerEvent, PerformRequest, RecognitionResult
-from shared.primitive import Primitive
+from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.service import setup_logging
 
 log = logging.getLogger("ares.demo")
 PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
-PRIMITIVES_DIR = REPO / "models" / "primitives"
 DEFAULT_MOCAP = REPO.parent / "shared" / "mocap" / "bandai-namco-1" / "dataset-1_punch_normal_002.bvh"
 
 

@@ -97,3 +97,15 @@ def test_primitive_schema_accepts_a_file_and_rejects_a_broken_one(prim):
     broken["exemplars"][0]["duration_s"] = "slow"
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(broken, schema)
+
+
+def test_resolve_primitive_by_name_or_path(tmp_path):
+    from shared.primitive import PRIMITIVES_DIR, resolve_primitive
+
+    assert resolve_primitive("jab") == PRIMITIVES_DIR / "jab.json"
+    path = synthetic_primitive().save(tmp_path / "reach.json")
+    assert resolve_primitive(str(path)) == path
+    with pytest.raises(PrimitiveFileError, match=r"no primitive 'kick' in .*known: .*jab"):
+        resolve_primitive("kick")
+    with pytest.raises(PrimitiveFileError, match="no such primitive file"):
+        resolve_primitive(str(tmp_path / "missing.json"))
