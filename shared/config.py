@@ -28,6 +28,10 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: Where a program listens when --listen is not given: loopback only, by mode (docs/bus.md says why).
+DEFAULT_LISTEN = {"peer": ["tcp/127.0.0.1:0"], "router": [DEFAULT_ENDPOINT], "client": []}
+#: How long a program may reach no Zenoh peer or router before it warns (s).
+NO_PEER_WARNING_S = 5.0
 ENV_PREFIX = "ARES_"
 C = TypeVar("C")
 
@@ -47,16 +51,22 @@ class BusConfig:
     mode: str = field(default="peer", metadata=_help("Zenoh mode: peer, client or router"))
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT],
                                metadata=_help("endpoints to connect to, e.g. tcp/127.0.0.1:7447"))
-    listen: list[str] = field(default_factory=list, metadata=_help("endpoints to listen on"))
+    listen: list[str] | None = field(default=None, metadata=_help(
+        "endpoints to listen on; default loopback only: a free port on 127.0.0.1 (peer), "
+        f"{DEFAULT_ENDPOINT} (router), none (client); --listen with no endpoint: none"))
     zenoh_config: str | None = field(default=None, metadata=_help("Zenoh JSON5 config file (overridden by the flags above)"))
     multicast_scouting: bool = field(default=False, metadata=_help("enable multicast scouting (off: explicit endpoints only)"))
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
             raise ConfigError(f"mode must be peer, client or router, got {self.mode!r}")
-        for ep in [*self.connect, *self.listen]:
+        for ep in [*self.connect, *(self.listen or [])]:
             if "/" not in ep:
                 raise ConfigError(f"endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+
+    def listen_endpoints(self) -> list[str]:
+        """Where this program listens: ``--listen`` if given, else :data:`DEFAULT_LISTEN` for its mode."""
+        return list(self.listen) if self.listen is not None else list(DEFAULT_LISTEN[self.mode])
 
 
 @dataclass
@@ -67,6 +77,8 @@ class ServiceConfig(BusConfig):
     instance: str | None = field(default=None, metadata=_help("instance name for the liveliness token (default host-pid)"))
     log_level: str = field(default="INFO", metadata=_help("logging level: DEBUG, INFO, WARNING, ERROR"))
     stats_period_s: float = field(default=1.0, metadata=_help("how often to publish stats (0 = never)"))
+    no_peer_warning_s: float = field(default=NO_PEER_WARNING_S, metadata=_help(
+        "warn when no Zenoh peer or router has been reachable for this long, in s (0 = never)"))
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -74,6 +86,8 @@ class ServiceConfig(BusConfig):
             raise ConfigError(f"log_level must be DEBUG, INFO, WARNING or ERROR, got {self.log_level!r}")
         if self.stats_period_s < 0:
             raise ConfigError("stats_period_s must be ≥ 0")
+        if not self.no_peer_warning_s >= 0:
+            raise ConfigError("no_peer_warning_s must be ≥ 0")
 
 
 def load_config(cls: type[C], argv: Sequence[str] | None = None, *, prog: str | None = None,

@@ -14,6 +14,7 @@ Segments in braces are single chunks (no '/'); use :func:`chunk` to check user-p
 | prediction/{source}/{stream}/{primitive}     | predictor     | Prediction (JSON)                |
 | service/{name}/{instance}                    | every service | liveliness token                 |
 | service/{name}/{instance}/stats              | any service   | ServiceStats (JSON)              |
+| bus/check/{id}                               | ares demo     | liveliness token (bus self-check)|
 | {anything}/errors                            | any service   | ErrorReport (JSON)               |
 
 A joint stream is named by its first two chunks: ``{source}/{stream}`` is ``robot/ares`` for the
@@ -80,6 +81,11 @@ def service_token(name: str, instance: str) -> str:
 
 def service_stats(name: str, instance: str) -> str:
     return service_token(name, instance) + "/stats"
+
+
+def bus_check(instance: str) -> str:
+    """A short-lived liveliness token by which a program checks that two peers meet on the bus."""
+    return f"bus/check/{chunk(instance, 'instance')}"
 
 
 def errors(prefix: str) -> str:

@@ -26,7 +26,7 @@ from collections import Counter
 import zenoh
 
 from shared import keys
-from shared.bus import open_session
+from shared.bus import BusError, ReachabilityWatch, open_session, unreachable_hint
 from shared.codec import encode_message
 from shared.config import ServiceConfig
 from shared.messages import ErrorReport, ServiceStats
@@ -78,7 +78,10 @@ class Service:
     def run(self) -> int:
         setup_logging(self.config.log_level)
         self._install_signal_handlers()
-        self.session = open_session(self.config)
+        self.session = self._open_session()
+        if self.session is None:  # stopped before its router came up
+            return 0
+        watch = ReachabilityWatch(self.session, self.config, self.log, self.config.no_peer_warning_s).start()
         try:
             self._token = self.session.liveliness().declare_token(keys.service_token(self.name, self.instance))
             self._error_pub = self.session.declare_publisher(self.errors_key)
@@ -101,11 +104,27 @@ class Service:
                 self.publish_stats()
                 if self._token is not None:
                     self._token.undeclare()
+                watch.close()
                 self.session.close()
         return 0
 
     def stop(self) -> None:
         self.stop_event.set()
+
+    def _open_session(self) -> zenoh.Session | None:
+        """Open the bus session. A client whose router is not up yet keeps trying once a second, as
+        a peer does by itself, and warns like one; None if stopped first."""
+        since, warned = time.monotonic(), False
+        while True:
+            try:
+                return open_session(self.config)
+            except BusError:
+                waited = time.monotonic() - since
+                if not warned and self.config.no_peer_warning_s and waited >= self.config.no_peer_warning_s:
+                    self.log.warning(unreachable_hint(self.config, self.config.no_peer_warning_s))
+                    warned = True
+            if self.stop_event.wait(1.0):
+                return None
 
     def _install_signal_handlers(self) -> None:
         if threading.current_thread() is not threading.main_thread():

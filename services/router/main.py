@@ -1,18 +1,20 @@
 """``ares router``: a Zenoh router in a Python process, for running the system without the
 ``eclipse/zenoh`` binary (the demo and tests use it; compose uses the official image).
 
-Run: ``ares router --listen tcp/127.0.0.1:7447``
+Run: ``ares router`` (listens on ``tcp/127.0.0.1:7447``) · for services on other hosts:
+``ares router --listen tcp/0.0.0.0:7447`` and connect them in client mode (docs/bus.md).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from shared.bus import open_session
+from shared.bus import open_session, zenoh_config
 from shared.config import DEFAULT_ENDPOINT, BusConfig, load_config
 from shared.service import setup_logging
 
@@ -23,7 +25,8 @@ log = logging.getLogger("ares.router")
 class RouterConfig(BusConfig):
     mode: str = field(default="router", metadata={"help": "Zenoh mode (router)"})
     connect: list[str] = field(default_factory=list, metadata={"help": "other routers to connect to"})
-    listen: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT], metadata={"help": "endpoints to listen on"})
+    listen: list[str] | None = field(default=None, metadata={
+        "help": f"endpoints to listen on (default {DEFAULT_ENDPOINT}: this host only; the --zenoh-config file's if it sets them)"})
     log_level: str = field(default="INFO", metadata={"help": "logging level"})
 
 
@@ -34,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     session = open_session(cfg)
-    log.info("router listening on %s", ", ".join(cfg.listen))
+    log.info("router %s listening on %s", session.info.zid(), ", ".join(json.loads(zenoh_config(cfg).get_json("listen/endpoints"))))
     try:
         stop.wait()
     finally:
