@@ -29,6 +29,7 @@ import zenoh
 
 from services.demo.stack import REPO, Stack
 from services.perform.main import perform
+from shared.bus import BusError
 from shared import keys
 from shared.codec import CodecError, decode_message
 from shared.config import DEFAULT_ENDPOINT
@@ -111,6 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ares demo: cannot start the demo's router on {args.endpoint} ({exc}).\n"
               "Is another router or demo running there? Pass --endpoint tcp/127.0.0.1:<free port>.", file=sys.stderr)
         return 2
+    except BusError as exc:
+        print(f"ares demo: the bus does not carry data on this host: {exc}", file=sys.stderr)
+        return 2
     status = 0
     try:
         stack.session.declare_subscriber(keys.events("ares"), obs.on_event)
@@ -122,7 +126,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in PRIMITIVES:
             stack.start("classifier", name, instance=name)
         log.info("waiting for %d services (first start compiles numba kernels: up to a minute)", len(stack.members))
-        stack.wait_ready(timeout=180)
+        try:
+            stack.wait_ready(timeout=180)
+        except (RuntimeError, TimeoutError) as exc:
+            print(f"ares demo: {exc}", file=sys.stderr)
+            return 2
 
         for _ in range(args.rounds):
             for name, prim in primitives.items():

@@ -1,8 +1,11 @@
 """Start a set of services as real processes around one router, and stop them cleanly.
 
-Each service is ``python -m services.<name> --connect <endpoint> …`` with its log in a file; the
-stack waits for every liveliness token ``service/<name>/<instance>`` before it reports ready, and
-stops the processes in reverse order with SIGTERM (SIGKILL only after a timeout, which is reported).
+Each service is ``python -m services.<name> --connect <endpoint> …`` with its log in a file. Before
+any starts, the stack checks that two sessions with the settings every member gets (``ARES_*``
+environment + ``--connect <endpoint>``) reach each other through its router, and raises
+:class:`~shared.bus.BusError` within seconds if they do not. It waits for every liveliness token
+``service/<name>/<instance>`` before it reports ready, and stops the processes in reverse order with
+SIGTERM (SIGKILL only after a timeout, which is reported).
 
 Usage::
 
@@ -27,7 +30,8 @@ from pathlib import Path
 import zenoh
 
 from shared import keys
-from shared.bus import client_config, open_router, open_session
+from shared.bus import check_peers_meet, open_router, open_session
+from shared.config import BusConfig, load_config
 
 log = logging.getLogger("ares.stack")
 REPO = Path(__file__).resolve().parents[2]
@@ -47,13 +51,22 @@ class Stack:
     endpoint: str
     log_dir: Path
     own_router: bool = True
+    bus_check_s: float = 5.0
     members: list[Member] = field(default_factory=list)
     exit_codes: dict[str, int | None] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        # The members' settings: they inherit the environment and get --connect <endpoint>.
+        self.bus = load_config(BusConfig, ["--connect", self.endpoint], prog="ares demo")
         self._router = open_router(self.endpoint) if self.own_router else None
-        self.session = open_session(client_config(self.endpoint))
+        try:
+            check_peers_meet(self.bus, self.bus_check_s)
+            self.session = open_session(self.bus)
+        except BaseException:
+            if self._router is not None:
+                self._router.close()
+            raise
         self._alive: set[str] = set()
         self._lock = threading.Lock()
         self._tokens = self.session.liveliness().declare_subscriber(keys.ALL_SERVICES, self._on_token, history=True)

@@ -1,7 +1,7 @@
 """``ares perform``: send one perform request to the controller, print the reply and, with
 ``--wait``, the event that ends the movement (finished or preempted). Output is one JSON object
-per line. Exit code 0 accepted (and finished with ``--wait``), 1 rejected or preempted,
-2 no reply / timeout.
+per line on stdout. Exit code 0 accepted (and finished with ``--wait``), 1 rejected or preempted,
+2 no reply / timeout (with one plain line on stderr saying what was reached and what to start).
 
 Run: ``ares perform jab --target 0.56 0.15 1.47 --duration 0.4 --wait``
 """
@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from shared import keys
-from shared.bus import open_session
+from shared.bus import BusError, isolation, open_session, reached
 from shared.codec import CodecError, decode_message, encode_message
 from shared.config import BusConfig, ConfigError, load_config
 from shared.messages import ControllerEvent, PerformReply, PerformRequest
@@ -72,7 +72,12 @@ def perform(session, robot: str, request: PerformRequest | bytes, timeout_s: flo
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(PerformConfig, argv, prog="ares perform")
-    session = open_session(cfg)
+    try:
+        session = open_session(cfg)
+    except BusError as exc:  # client mode and no router
+        print(json.dumps({"error": "cannot open a Zenoh session", "reason": str(exc)}), flush=True)
+        print(f"ares perform: {exc}", file=sys.stderr)
+        return 2
     try:
         ended: dict[str, ControllerEvent] = {}
         arrived = threading.Condition()
@@ -90,9 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sub = session.declare_subscriber(keys.events(cfg.robot), on_event) if cfg.wait else None
         reply = perform(session, cfg.robot, request_of(cfg), cfg.timeout_s)
         if reply is None:
-            print(json.dumps({"error": f"no reply on {keys.perform(cfg.robot)} within {cfg.timeout_s} s "
-                              "(is the controller running and connected?)"}))
-            return 2
+            return _timed_out(session, cfg, f"no reply on {keys.perform(cfg.robot)} within {cfg.timeout_s:g} s",
+                              "no controller answered: start `ares controller` (or `ares demo`)")
         print(reply.model_dump_json(exclude_none=True), flush=True)
         if not reply.accepted:
             return 1
@@ -100,8 +104,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         with arrived:
             if not arrived.wait_for(lambda: reply.id in ended, cfg.timeout_s):
-                print(json.dumps({"error": f"{reply.id} did not finish within {cfg.timeout_s} s"}))
-                return 2
+                return _timed_out(session, cfg, f"{reply.id} did not finish within {cfg.timeout_s:g} s",
+                                  f"no end event on {keys.events(cfg.robot)}: is the simulator running?")
             event = ended[reply.id]
         print(event.model_dump_json(exclude_none=True))
         if sub is not None:
@@ -109,6 +113,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0 if event.kind == "finished" else 1
     finally:
         session.close()
+
+
+def _timed_out(session, cfg: PerformConfig, what: str, if_reached: str) -> int:
+    """Say plainly why nothing came: the bus is cut off (see shared.bus.isolation), or ``if_reached``."""
+    why = isolation(session, cfg) or f"reached {', '.join(reached(session))} but {if_reached}"
+    print(json.dumps({"error": what, "reason": why}), flush=True)
+    print(f"ares perform: {what}: {why}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

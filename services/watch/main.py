@@ -25,9 +25,9 @@ from rich.live import Live
 from rich.table import Table
 
 from shared import keys
-from shared.bus import open_session
+from shared.bus import BusError, open_session, reached, unreachable_hint
 from shared.codec import CodecError, decode_message
-from shared.config import BusConfig, ConfigError, load_config
+from shared.config import NO_PEER_WARNING_S, BusConfig, ConfigError, load_config
 from shared.messages import RecognitionResult
 
 
@@ -114,7 +114,8 @@ class Board:
                 row = self.rows[rk] = Row(first_wall=time.monotonic())
             row.changes += 1
 
-    def table(self) -> Table:
+    def table(self, idle: str = "waiting for recognition results…") -> Table:
+        """The table; ``idle`` is its caption while no result has arrived."""
         now = time.monotonic()
         with self._lock:
             items = sorted((k, Row(r.payload, r.results, r.changes, r.first_wall, r.last_wall))
@@ -141,19 +142,23 @@ class Board:
                           f"{r.phase:.2f}", str(r.seq), f"{r.stamp:.3f}", f"{rate:.0f}", f"{now - row.last_wall:.1f}",
                           str(row.changes))
         if not items:
-            table.caption = "waiting for recognition results…"
+            table.caption = idle
         return table
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(WatchConfig, argv, prog="ares watch")
+    try:
+        session = open_session(cfg)
+    except BusError as exc:  # client mode and no router
+        print(f"ares watch: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
     board = Board()
-    session = open_session(cfg)
     subs = []
     try:
         for kx in key_expressions(cfg.stream, cfg.primitive):
@@ -162,6 +167,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         deadline = time.monotonic() + cfg.duration_s if cfg.duration_s else None
         period = 1.0 / cfg.refresh_hz
         console = Console()
+
+        opened = time.monotonic()
+
+        def table() -> Table:
+            if time.monotonic() - opened < NO_PEER_WARNING_S or reached(session):
+                return board.table()
+            return board.table(idle=unreachable_hint(cfg, NO_PEER_WARNING_S))
 
         def wait() -> bool:
             """Sleep one refresh period; False when it is time to stop."""
@@ -174,11 +186,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             while wait():
                 pass
         else:
-            with Live(board.table(), console=console, refresh_per_second=cfg.refresh_hz, transient=False) as live:
+            with Live(table(), console=console, refresh_per_second=cfg.refresh_hz, transient=False) as live:
                 while wait():
-                    live.update(board.table())
+                    live.update(table())
             return 0
-        Console(width=160).print(board.table())
+        Console(width=160).print(table())
         sys.stdout.flush()
     finally:
         for sub in subs:
