@@ -1,4 +1,5 @@
-"""Fixtures shared by every test: free loopback ports and a real Zenoh router on one of them."""
+"""Fixtures shared by every test: free loopback ports, a real Zenoh router on one of them, service
+subprocesses, and network namespaces as loopback-only hosts (``hosts``, see tests/netns.py)."""
 
 from __future__ import annotations
 
@@ -55,10 +56,11 @@ def bus(router: str):
 class ServiceProcess:
     """A service started as a real subprocess (``python -m ...``), stopped with SIGTERM."""
 
-    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
+    def __init__(self, args: list[str], env: dict[str, str] | None = None, host=None) -> None:
         self.args = args
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        self.proc = subprocess.Popen([sys.executable, *args], cwd=REPO, env=full_env,
+        cmd = [sys.executable, *args]
+        self.proc = subprocess.Popen(host.command(*cmd) if host is not None else cmd, cwd=REPO, env=full_env,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def alive(self) -> bool:
@@ -80,11 +82,12 @@ class ServiceProcess:
 
 @pytest.fixture
 def spawn() -> Iterator:
-    """Start service subprocesses; every one still running is terminated at the end of the test."""
+    """Start service subprocesses (inside ``host=``, a tests.netns.Host, if given); every one still
+    running is terminated at the end of the test."""
     started: list[ServiceProcess] = []
 
-    def _spawn(*args: str, env: dict[str, str] | None = None) -> ServiceProcess:
-        sp = ServiceProcess(list(args), env)
+    def _spawn(*args: str, env: dict[str, str] | None = None, host=None) -> ServiceProcess:
+        sp = ServiceProcess(list(args), env, host)
         started.append(sp)
         return sp
 
@@ -95,6 +98,19 @@ def spawn() -> Iterator:
                 sp.terminate()
             except subprocess.TimeoutExpired:
                 pass
+
+
+@pytest.fixture
+def hosts() -> Iterator:
+    """Network namespaces as hosts with loopback only, joinable by veth pairs (tests.netns.Hosts);
+    all deleted after the test, pass or fail. Skipped, with the reason, without root or iproute2."""
+    from tests.netns import Hosts, unavailable
+
+    reason = unavailable()
+    if reason:
+        pytest.skip(reason)
+    with Hosts() as made:
+        yield made
 
 
 def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02) -> bool:

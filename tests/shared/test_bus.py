@@ -1,0 +1,151 @@
+"""shared.bus: where sessions listen by default, and what a program says when it hears nobody
+(real Zenoh sessions on loopback; the loopback-only host itself is tests/services/test_loopback_host.py)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import psutil
+import pytest
+
+from shared.bus import BusError, check_peers_meet, client_config, loopback_peer_to_remote, open_router, open_session, zenoh_config
+from shared.config import DEFAULT_ENDPOINT, BusConfig, ServiceConfig, load_config
+from tests.conftest import REPO, free_port, wait_for
+
+
+def listen_of(cfg: BusConfig) -> list[str]:
+    return json.loads(zenoh_config(cfg).get_json("listen/endpoints"))
+
+
+def test_everything_listens_on_loopback_unless_told_otherwise(tmp_path):
+    assert listen_of(load_config(ServiceConfig, [], env={})) == ["tcp/127.0.0.1:0"]
+    assert listen_of(load_config(ServiceConfig, ["--mode", "router"], env={})) == [DEFAULT_ENDPOINT]
+    assert listen_of(load_config(ServiceConfig, ["--mode", "client"], env={})) == []
+    assert listen_of(load_config(ServiceConfig, ["--listen"], env={})) == []  # a peer that listens nowhere
+    assert listen_of(load_config(ServiceConfig, [], env={"ARES_LISTEN": "tcp/0.0.0.0:7000"})) == ["tcp/0.0.0.0:7000"]
+    # A --zenoh-config file's listen endpoints win over the default, not over --listen.
+    file = tmp_path / "z.json5"
+    file.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7555"] } }')
+    assert listen_of(BusConfig(zenoh_config=str(file))) == ["tcp/127.0.0.1:7555"]
+    assert listen_of(BusConfig(zenoh_config=str(file), listen=["tcp/127.0.0.1:7556"])) == ["tcp/127.0.0.1:7556"]
+    (tmp_path / "mode.json5").write_text('{ mode: "peer" }')
+    assert listen_of(BusConfig(zenoh_config=str(tmp_path / "mode.json5"))) == ["tcp/127.0.0.1:0"]
+
+
+def _listening(proc: psutil.Process) -> set[tuple[str, int]]:
+    return {(c.laddr.ip, c.laddr.port) for c in proc.net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+
+
+def test_a_default_session_opens_no_socket_beyond_loopback(router):
+    me = psutil.Process()
+    before = _listening(me)
+    session = open_session(client_config(router))
+    try:
+        opened = _listening(me) - before
+    finally:
+        session.close()
+    assert opened and all(ip == "127.0.0.1" for ip, _ in opened), opened
+
+
+def test_two_default_peers_meet_through_a_router_and_the_check_says_when_they_cannot(router):
+    check_peers_meet(client_config(router), timeout_s=10)
+    nobody = f"tcp/127.0.0.1:{free_port()}"  # no router there
+    with pytest.raises(BusError, match=r"no Zenoh peer or router reachable for 1 s at tcp/127\.0\.0\.1:\d+: start `ares router`"):
+        check_peers_meet(client_config(nobody), timeout_s=1)
+
+
+def test_a_peer_on_loopback_that_connects_to_another_host_is_told_why_it_will_hear_nothing():
+    far = ["tcp/203.0.113.7:7447"]  # TEST-NET-3: never this host's address
+    warning = loopback_peer_to_remote(BusConfig(connect=far))
+    assert warning and "tcp/203.0.113.7:7447" in warning and "--mode client" in warning
+    assert loopback_peer_to_remote(BusConfig(connect=far, mode="client")) is None
+    assert loopback_peer_to_remote(BusConfig(connect=far, listen=["tcp/203.0.113.8:0"])) is None
+    assert loopback_peer_to_remote(BusConfig()) is None
+    assert loopback_peer_to_remote(BusConfig(connect=["tcp/localhost:7447", "tcp/[::1]:7447"])) is None
+
+
+class EchoService:
+    """tests/services/echo_service.py as a process whose log is read while it runs."""
+
+    def __init__(self, log: Path, *args: str) -> None:
+        self.log = log
+        with log.open("w") as out:
+            self.proc = subprocess.Popen([sys.executable, "-m", "tests.services.echo_service", *args], cwd=REPO,
+                                         stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def says(self, text: str, timeout: float = 30) -> bool:
+        return wait_for(lambda: text in self.log.read_text(), timeout=timeout)
+
+    def stop(self) -> int:
+        self.proc.terminate()
+        try:
+            return self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise
+
+
+def test_a_service_warns_when_it_hears_nobody_and_says_when_it_does(endpoint, tmp_path: Path):
+    echo = EchoService(tmp_path / "echo.log", "--connect", endpoint, "--instance", "w1", "--no-peer-warning-s", "1")
+    router = peer = None
+    try:
+        assert echo.says(f"no Zenoh peer or router reachable for 1 s at {endpoint}: start `ares router`"), echo.log.read_text()
+        router = open_router(endpoint)  # now it reaches a router, but a router alone carries no data to it
+        assert echo.says("no Zenoh peer reached for 1 s, only router "), echo.log.read_text()
+        assert "either no other service runs" in echo.log.read_text()
+        peer = open_session(client_config(endpoint))
+        assert echo.says("bus: reached "), echo.log.read_text()
+        text = echo.log.read_text()
+        assert text.count("WARNING") == 2, text  # once per way of being cut off, not once per poll
+    finally:
+        code = echo.stop()
+        for session in (peer, router):
+            if session is not None:
+                session.close()
+    assert code == 0, echo.log.read_text()
+
+
+def test_a_client_mode_service_waits_for_its_router_and_says_so(endpoint, tmp_path: Path):
+    echo = EchoService(tmp_path / "echo.log", "--mode", "client", "--connect", endpoint, "--instance", "c1",
+                       "--no-peer-warning-s", "1")
+    router = session = None
+    try:
+        assert echo.says(f"no Zenoh peer or router reachable for 1 s at {endpoint}"), echo.log.read_text()
+        assert echo.proc.poll() is None  # still trying, not dead
+        router = open_router(endpoint)
+        session = open_session(client_config(endpoint))
+        assert wait_for(lambda: any(r.ok for r in session.liveliness().get("service/echo/c1", timeout=0.5)), timeout=30), \
+            echo.log.read_text()
+        assert "Traceback" not in echo.log.read_text()
+    finally:
+        code = echo.stop()
+        for s in (session, router):
+            if s is not None:
+                s.close()
+    assert code == 0, echo.log.read_text()
+
+
+def test_perform_says_plainly_why_nobody_answered(endpoint):
+    def perform(*flags: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "services.perform", "jab", "--connect", endpoint, "--timeout-s", "1",
+                               *flags], cwd=REPO, capture_output=True, text=True, timeout=60)
+
+    run = perform("--mode", "client")  # a client cannot even open a session without its router
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    assert run.stderr.startswith(f"ares perform: no Zenoh peer or router reachable at {endpoint}"), run.stderr
+
+    run = perform()
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    assert run.stderr.startswith(f"ares perform: no reply on robot/ares/perform within 1 s: no Zenoh peer or router "
+                                 f"reachable at {endpoint}: start `ares router` (or `ares demo`)"), run.stderr
+    assert json.loads(run.stdout)["error"] == "no reply on robot/ares/perform within 1 s"
+
+    router = open_router(endpoint)  # reachable now, but no controller (no peer at all) behind it
+    try:
+        run = perform()
+    finally:
+        router.close()
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert "no Zenoh peer reached, only router " in json.loads(run.stdout)["reason"], run.stdout
