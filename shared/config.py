@@ -77,8 +77,8 @@ class ServiceConfig(BusConfig):
     instance: str | None = field(default=None, metadata=_help("instance name for the liveliness token (default host-pid)"))
     log_level: str = field(default="INFO", metadata=_help("logging level: DEBUG, INFO, WARNING, ERROR"))
     stats_period_s: float = field(default=1.0, metadata=_help("how often to publish stats (0 = never)"))
-    no_peer_warning_s: float = field(default=NO_PEER_WARNING_S, metadata=_help(
-        "warn when no Zenoh peer or router has been reachable for this long, in s (0 = never)"))
+    warn_no_peer_s: float = field(default=NO_PEER_WARNING_S, metadata=_help(
+        "warn when this long has passed, in s, reaching no Zenoh peer (nothing, or only routers); 0 = never"))
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -86,8 +86,8 @@ class ServiceConfig(BusConfig):
             raise ConfigError(f"log_level must be DEBUG, INFO, WARNING or ERROR, got {self.log_level!r}")
         if self.stats_period_s < 0:
             raise ConfigError("stats_period_s must be ≥ 0")
-        if not self.no_peer_warning_s >= 0:
-            raise ConfigError("no_peer_warning_s must be ≥ 0")
+        if not self.warn_no_peer_s >= 0:
+            raise ConfigError("warn_no_peer_s must be ≥ 0")
 
 
 def load_config(cls: type[C], argv: Sequence[str] | None = None, *, prog: str | None = None,

@@ -81,7 +81,7 @@ class Service:
         self.session = self._open_session()
         if self.session is None:  # stopped before its router came up
             return 0
-        watch = ReachabilityWatch(self.session, self.config, self.log, self.config.no_peer_warning_s).start()
+        watch = ReachabilityWatch(self.session, self.config, self.log, self.config.warn_no_peer_s).start()
         try:
             self._token = self.session.liveliness().declare_token(keys.service_token(self.name, self.instance))
             self._error_pub = self.session.declare_publisher(self.errors_key)
@@ -120,8 +120,8 @@ class Service:
                 return open_session(self.config)
             except BusError:
                 waited = time.monotonic() - since
-                if not warned and self.config.no_peer_warning_s and waited >= self.config.no_peer_warning_s:
-                    self.log.warning(unreachable_hint(self.config, self.config.no_peer_warning_s))
+                if not warned and self.config.warn_no_peer_s and waited >= self.config.warn_no_peer_s:
+                    self.log.warning(unreachable_hint(self.config, self.config.warn_no_peer_s))
                     warned = True
             if self.stop_event.wait(1.0):
                 return None

@@ -29,8 +29,8 @@ import zenoh
 
 from services.demo.stack import REPO, Stack
 from services.perform.main import perform
-from shared.bus import BusError
 from shared import keys
+from shared.bus import BusError
 from shared.codec import CodecError, decode_message
 from shared.config import DEFAULT_ENDPOINT
 from shared.messages import ControllerEvent, PerformRequest, RecognitionResult

@@ -37,7 +37,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     session = open_session(cfg)
-    log.info("router %s listening on %s", session.info.zid(), ", ".join(json.loads(zenoh_config(cfg).get_json("listen/endpoints"))))
+    listening = json.loads(zenoh_config(cfg).get_json("listen/endpoints"))
+    log.info("router %s listening on %s", session.info.zid(), ", ".join(listening))
     try:
         stop.wait()
     finally:

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 
 import psutil
@@ -75,8 +76,11 @@ class EchoService:
             self.proc = subprocess.Popen([sys.executable, "-m", "tests.services.echo_service", *args], cwd=REPO,
                                          stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
+    def text(self) -> str:
+        return self.log.read_text()
+
     def says(self, text: str, timeout: float = 30) -> bool:
-        return wait_for(lambda: text in self.log.read_text(), timeout=timeout)
+        return wait_for(lambda: text in self.text(), timeout=timeout)
 
     def stop(self) -> int:
         self.proc.terminate()
@@ -88,43 +92,33 @@ class EchoService:
 
 
 def test_a_service_warns_when_it_hears_nobody_and_says_when_it_does(endpoint, tmp_path: Path):
-    echo = EchoService(tmp_path / "echo.log", "--connect", endpoint, "--instance", "w1", "--no-peer-warning-s", "1")
-    router = peer = None
-    try:
-        assert echo.says(f"no Zenoh peer or router reachable for 1 s at {endpoint}: start `ares router`"), echo.log.read_text()
-        router = open_router(endpoint)  # now it reaches a router, but a router alone carries no data to it
-        assert echo.says("no Zenoh peer reached for 1 s, only router "), echo.log.read_text()
-        assert "either no other service runs" in echo.log.read_text()
-        peer = open_session(client_config(endpoint))
-        assert echo.says("bus: reached "), echo.log.read_text()
-        text = echo.log.read_text()
-        assert text.count("WARNING") == 2, text  # once per way of being cut off, not once per poll
-    finally:
-        code = echo.stop()
-        for session in (peer, router):
-            if session is not None:
-                session.close()
-    assert code == 0, echo.log.read_text()
+    echo = EchoService(tmp_path / "echo.log", "--connect", endpoint, "--instance", "w1", "--warn-no-peer-s", "1")
+    with ExitStack() as later:
+        later.callback(echo.stop)
+        assert echo.says(f"no Zenoh peer or router reachable for 1 s at {endpoint}: start `ares router`"), echo.text()
+        later.callback(open_router(endpoint).close)  # now it reaches a router, but a router carries no data to it
+        assert echo.says("no Zenoh peer reached for 1 s, only router "), echo.text()
+        assert "either no other service runs" in echo.text()
+        later.callback(open_session(client_config(endpoint)).close)
+        assert echo.says("bus: reached "), echo.text()
+        assert echo.text().count("WARNING") == 2, echo.text()  # once per way of being cut off, not once per poll
+    assert echo.proc.returncode == 0, echo.text()
 
 
 def test_a_client_mode_service_waits_for_its_router_and_says_so(endpoint, tmp_path: Path):
     echo = EchoService(tmp_path / "echo.log", "--mode", "client", "--connect", endpoint, "--instance", "c1",
-                       "--no-peer-warning-s", "1")
-    router = session = None
-    try:
-        assert echo.says(f"no Zenoh peer or router reachable for 1 s at {endpoint}"), echo.log.read_text()
+                       "--warn-no-peer-s", "1")
+    with ExitStack() as later:
+        later.callback(echo.stop)
+        assert echo.says(f"no Zenoh peer or router reachable for 1 s at {endpoint}"), echo.text()
         assert echo.proc.poll() is None  # still trying, not dead
-        router = open_router(endpoint)
+        later.callback(open_router(endpoint).close)
         session = open_session(client_config(endpoint))
+        later.callback(session.close)
         assert wait_for(lambda: any(r.ok for r in session.liveliness().get("service/echo/c1", timeout=0.5)), timeout=30), \
-            echo.log.read_text()
-        assert "Traceback" not in echo.log.read_text()
-    finally:
-        code = echo.stop()
-        for s in (session, router):
-            if s is not None:
-                s.close()
-    assert code == 0, echo.log.read_text()
+            echo.text()
+        assert "Traceback" not in echo.text()
+    assert echo.proc.returncode == 0, echo.text()
 
 
 def test_perform_says_plainly_why_nobody_answered(endpoint):
