@@ -22,10 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.mocap import read_motion  # noqa: E402
+from shared.mocap import mocap_dir, read_motion  # noqa: E402
 from shared.mocap.retarget import TARGET_MEDIAN_DEG, Retargeter  # noqa: E402
 
-DEFAULT_MOCAP = Path(__file__).resolve().parents[2] / "shared" / "mocap"
 DATASETS = {
     "bandai-namco-1": "bandai-namco-1/*.bvh",
     "cmu-asfamc": "cmu/asfamc/*.amc",
@@ -36,7 +35,7 @@ DATASETS = {
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP)
+    parser.add_argument("--mocap", type=Path, default=None, help="mocap root (default $ARES_MOCAP_DIR or ../shared/mocap)")
     parser.add_argument("--every", type=int, default=1, help="use every N-th clip of each dataset")
     args = parser.parse_args(argv)
     logging.basicConfig(level="ERROR")

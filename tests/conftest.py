@@ -1,5 +1,6 @@
 """Fixtures shared by every test: free loopback ports, a real Zenoh router on one of them, service
-subprocesses, and network namespaces as loopback-only hosts (``hosts``, see tests/netns.py)."""
+subprocesses, network namespaces as loopback-only hosts (``hosts``, see tests/netns.py), and the
+mocap data (``mocap_path``: a clear failure when it is missing)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,22 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def mocap_path(relative: str = "") -> Path:
+    """A file or folder of the mocap databases (``shared.mocap.mocap_dir()``: ``$ARES_MOCAP_DIR`` or
+    ``../shared/mocap``). Missing data fails the calling test with one line saying what and where:
+    these tests check the readers, the retarget and the demo on the real recordings, so no skip."""
+    from shared.mocap import MOCAP_DIR_ENV, mocap_dir
+
+    root = mocap_dir()
+    path = root / relative
+    if not path.exists():
+        missing = f"{root} does not exist (this test reads {relative or 'it'})" if not root.is_dir() else \
+            f"{path} does not exist"
+        pytest.fail(f"mocap data missing: {missing}; the databases are expected in ../shared/mocap beside the "
+                    f"repository, or wherever {MOCAP_DIR_ENV} points", pytrace=False)
+    return path
 
 
 @pytest.fixture

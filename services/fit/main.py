@@ -4,7 +4,8 @@ Reads a segment file (mocap file + frame range per exemplar, adverbs given or ta
 effector's end position), retargets and encodes each segment, and writes the primitive JSON.
 Prints one JSON summary (exemplars, adverb ranges, RBF fit error) on stdout.
 
-Run: ``ares fit models/primitives/segments/punch.json [--mocap ../shared/mocap] [--output punch.primitive.json]``
+Run: ``ares fit models/primitives/segments/punch.json [--mocap DIR] [--output punch.primitive.json]``
+(``--mocap`` defaults to ``$ARES_MOCAP_DIR``, else ``../shared/mocap`` beside the repository.)
 """
 
 from __future__ import annotations
@@ -20,22 +21,22 @@ import numpy as np
 
 from shared import rbf
 from shared.ares import DOF_NAMES
-from shared.mocap import MocapFormatError
+from shared.mocap import MocapFormatError, mocap_dir
 from shared.mocap.retarget import Retargeter
 from shared.mocap.segments import SegmentFile, SegmentFileError, cut_segment, fit_primitive
 from shared.mocap.skeletons import SkeletonMapError
-
-DEFAULT_MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ares fit", description=__doc__.split("\n")[0])
     parser.add_argument("segments", type=Path, help="segment file (JSON), e.g. models/primitives/segments/punch.json")
-    parser.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help=f"root of relative segment paths (default {DEFAULT_MOCAP})")
+    parser.add_argument("--mocap", type=Path, default=None,
+                        help=f"root of relative segment paths (default $ARES_MOCAP_DIR or {mocap_dir()})")
     parser.add_argument("--output", type=Path, default=None,
                         help="primitive file to write (default: <segments dir>/<name>.primitive.json)")
     args = parser.parse_args(argv)
     logging.basicConfig(level="WARNING")
+    args.mocap = args.mocap or mocap_dir()
     try:
         spec = SegmentFile.load(args.segments)
         rt = Retargeter()

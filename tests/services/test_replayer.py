@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,10 +12,10 @@ from shared import ares, keys
 from shared.codec import decode_joint_state
 from shared.mocap import read_motion
 from shared.mocap.retarget import Retargeter
-from tests.conftest import wait_for
+from tests.conftest import mocap_path, wait_for
 
-MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
-CLIP = MOCAP / "cmu" / "asfamc" / "02_05.amc"  # 120 fps
+CLIP = "cmu/asfamc/02_05.amc"  # 120 fps
+BOXING = "other/Boxing_Toes.bvh"
 
 
 @pytest.mark.slow
@@ -29,9 +28,10 @@ def test_replay_delivers_every_frame_in_order_at_the_file_rate(bus, router, spaw
         with lock:
             received.append((time.monotonic(), state))
 
+    clip = mocap_path(CLIP)
     sub = bus.declare_subscriber(keys.mocap_joint_states("punch"), on_sample)
     rate = 1.5
-    proc = spawn("-m", "services.replayer", str(CLIP), "--connect", router, "--stream", "punch",
+    proc = spawn("-m", "services.replayer", str(clip), "--connect", router, "--stream", "punch",
                  "--start", "101", "--end", "400", "--rate", str(rate), "--stats-period-s", "0")
     assert wait_for(lambda: not proc.alive(), timeout=40), "replayer did not finish"
     assert proc.terminate() == 0, proc.output()
@@ -47,17 +47,18 @@ def test_replay_delivers_every_frame_in_order_at_the_file_rate(bus, router, spaw
     span = received[-1][0] - received[0][0]
     assert 299 / span == pytest.approx(120 * rate, rel=0.05)
     # the positions are the retargeted clip's
-    expected = Retargeter()(read_motion(CLIP), quality=False, start=100, end=400).q
+    expected = Retargeter()(read_motion(clip), quality=False, start=100, end=400).q
     got = np.stack([s.positions for _, s in received])
     assert np.abs(got - expected).max() < 1e-12
 
 
 @pytest.mark.slow
 def test_replay_stops_cleanly_on_sigterm_while_looping(bus, router, spawn):
+    boxing = mocap_path(BOXING)
     frames: list[int] = []
     sub = bus.declare_subscriber(keys.mocap_joint_states("box"),
                                  lambda sample: frames.append(decode_joint_state(sample.payload.to_bytes()).frame))
-    proc = spawn("-m", "services.replayer", str(MOCAP / "other" / "Boxing_Toes.bvh"), "--connect", router,
+    proc = spawn("-m", "services.replayer", str(boxing), "--connect", router,
                  "--stream", "box", "--loop", "--start", "0", "--end", "49", "--rate", "4")
     # 50 frames at 400 Hz: wait for more than two passes, then stop it mid-loop
     assert wait_for(lambda: len(frames) > 120, timeout=40), (len(frames), proc.output())
@@ -69,10 +70,11 @@ def test_replay_stops_cleanly_on_sigterm_while_looping(bus, router, spawn):
 
 def test_replay_rejects_a_corrupt_file_with_file_and_line(tmp_path, spawn):
     bad = tmp_path / "cut.bvh"
-    text = (MOCAP / "other" / "Boxing_Toes.bvh").read_text()
+    text = mocap_path(BOXING).read_text()
     bad.write_text(text.replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation", 1))
     proc = spawn("-m", "services.replayer", str(bad), "--connect", "tcp/127.0.0.1:1")
     assert wait_for(lambda: not proc.alive(), timeout=20)
     assert proc.proc.returncode == 2
     out = proc.output()
-    assert f"{bad}:" in out and "expected" in out.lower() or "unknown" in out.lower(), out
+    # file:line of the damaged CHANNELS line and what was wrong, on stderr's one-line summary
+    assert f"ares replay: {bad}:10: CHANNELS of Ab: unknown channel 'JOINT'" in out, out

@@ -12,9 +12,9 @@ from shared import ares, rbf
 from shared.mocap.retarget import Retargeter
 from shared.mocap.segments import SegmentFile, SegmentFileError, cut_segment, fit_primitive, mirror_q
 from shared.primitive import Primitive
+from tests.conftest import mocap_path
 
 REPO = Path(__file__).resolve().parents[2]
-MOCAP = REPO.parent / "shared" / "mocap"
 PUNCH = REPO / "models" / "primitives" / "segments" / "punch.json"
 
 
@@ -24,23 +24,31 @@ def rt() -> Retargeter:
 
 
 @pytest.fixture(scope="module")
-def punch(rt) -> Primitive:
-    return fit_primitive(SegmentFile.load(PUNCH), MOCAP, rt)
+def mocap() -> Path:
+    """The mocap folder, holding every file the punch segments are cut from (else one clear failure)."""
+    for seg in SegmentFile.load(PUNCH).segments:
+        mocap_path(seg.file)
+    return mocap_path()
 
 
-def test_punch_exemplars_reproduce_their_segments_and_end_at_their_adverbs(rt, punch):
+@pytest.fixture(scope="module")
+def punch(rt, mocap) -> Primitive:
+    return fit_primitive(SegmentFile.load(PUNCH), mocap, rt)
+
+
+def test_punch_exemplars_reproduce_their_segments_and_end_at_their_adverbs(rt, punch, mocap):
     spec = SegmentFile.load(PUNCH)
     assert len(punch.exemplars) == len(spec.segments) == 5 and len(punch.dofs) == 12
     cols = [ares.DOF_NAMES.index(d) for d in punch.dofs]
     for i, seg in enumerate(spec.segments):
-        q, times, duration, _ = cut_segment(seg, spec, MOCAP, rt)
+        q, times, duration, _ = cut_segment(seg, spec, mocap, rt)
         assert times[-1] == pytest.approx(duration)
         t = rbf.normalize_time(times)
         fitted = punch.exemplar_trajectory(i, t)
         assert np.mean((fitted - q[:, cols]) ** 2) < 1e-5
         assert punch.exemplars[i].duration_s == pytest.approx(duration, abs=1e-6)
         # between the fitted samples too: against the same segment retargeted at 3 kHz
-        dense_q, dense_t, _, _ = cut_segment(seg, spec.model_copy(update={"resample_hz": 3000.0}), MOCAP, rt)
+        dense_q, dense_t, _, _ = cut_segment(seg, spec.model_copy(update={"resample_hz": 3000.0}), mocap, rt)
         between = punch.exemplar_trajectory(i, rbf.normalize_time(dense_t)) - dense_q[:, cols]
         assert np.degrees(np.abs(between).max()) < 2.0
         # the adverbs are where the fist ends up (Ares forward kinematics of the last frame)
@@ -71,24 +79,24 @@ def test_mirror_swaps_sides_and_is_an_involution():
     assert np.array_equal(mirror_q(m), q)
 
 
-def test_bad_segments_fail_clearly(tmp_path, rt):
+def test_bad_segments_fail_clearly(tmp_path, rt, mocap):
     data = json.loads(PUNCH.read_text())
     data["segments"][1]["end"] = 9999
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(data))
     with pytest.raises(SegmentFileError, match=r"segments.1: frames 95..9999 outside dataset-1_punch_normal_002.bvh's 0..283"):
-        fit_primitive(SegmentFile.load(bad), MOCAP, rt)
+        fit_primitive(SegmentFile.load(bad), mocap, rt)
     data["segments"][1]["end"] = 90
     bad.write_text(json.dumps(data))
     with pytest.raises(SegmentFileError, match=r"segments.1: end \(90\) must be after start \(95\)"):
         SegmentFile.load(bad)
 
 
-def test_ares_fit_writes_the_primitive(tmp_path, capsys):
+def test_ares_fit_writes_the_primitive(tmp_path, capsys, mocap):
     from services.fit.main import main
 
     out = tmp_path / "punch.json"
-    assert main([str(PUNCH), "--mocap", str(MOCAP), "--output", str(out)]) == 0
+    assert main([str(PUNCH), "--mocap", str(mocap), "--output", str(out)]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["exemplars"] == 5 and summary["rbf_mse_max_rad2"] < 1e-5
     assert Primitive.load(out).name == "punch"

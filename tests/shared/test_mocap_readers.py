@@ -1,5 +1,5 @@
 """BVH and ASF/AMC readers on the real data of ../shared/mocap (counts as its README states) and on
-corrupted copies written to tmp_path."""
+corrupted copies written to tmp_path. Missing data fails with one line (``tests.conftest.mocap_path``)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from shared.mocap import MocapFormatError, read_amc, read_asf, read_bvh, read_motion
+from tests.conftest import mocap_path
 
-MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
-BANDAI = MOCAP / "bandai-namco-1"
-CMU = MOCAP / "cmu"
-BOXING = MOCAP / "other" / "Boxing_Toes.bvh"
+BANDAI = "bandai-namco-1"
+BOXING = "other/Boxing_Toes.bvh"
 
 
 def _bvh_channels(path: Path) -> list[list[str]]:
@@ -22,9 +21,10 @@ def _bvh_channels(path: Path) -> list[list[str]]:
 
 
 def test_bandai_namco_every_file_parses_as_the_readme_states():
-    files = sorted(BANDAI.glob("*.bvh"))
+    bandai = mocap_path(BANDAI)
+    files = sorted(bandai.glob("*.bvh"))
     assert len(files) == 174
-    for f in files[::12] + sorted(BANDAI.glob("*_punch_*.bvh")):
+    for f in files[::12] + sorted(bandai.glob("*_punch_*.bvh")):
         m = read_bvh(f)
         assert len(m.skeleton.names) == 22, f
         assert m.fps == pytest.approx(30.0, rel=1e-4)
@@ -35,11 +35,11 @@ def test_bandai_namco_every_file_parses_as_the_readme_states():
 
 
 def test_cmu_bvh_conversion_counts():
-    m = read_bvh(CMU / "bvh" / "01_01.bvh")
+    m = read_bvh(mocap_path("cmu/bvh/01_01.bvh"))
     assert len(m.skeleton.names) == 31
     assert m.frame_count == 2752
     assert m.fps == pytest.approx(120.0, rel=1e-4)
-    chans = _bvh_channels(CMU / "bvh" / "01_01.bvh")
+    chans = _bvh_channels(mocap_path("cmu/bvh/01_01.bvh"))
     assert chans[0] == ["Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation"]
     assert all(c == ["Zrotation", "Yrotation", "Xrotation"] for c in chans[1:])
     assert len(m.skeleton.end_sites) == 7  # two toes, head, two fingers, two thumbs
@@ -47,28 +47,29 @@ def test_cmu_bvh_conversion_counts():
 
 
 def test_boxing_toes_counts():
-    m = read_bvh(BOXING)
+    boxing = mocap_path(BOXING)
+    m = read_bvh(boxing)
     assert (len(m.skeleton.names), m.frame_count) == (21, 3069)
     assert m.fps == pytest.approx(100.0)
-    assert all(c == ["Zrotation", "Xrotation", "Yrotation"] for c in _bvh_channels(BOXING)[1:])
+    assert all(c == ["Zrotation", "Xrotation", "Yrotation"] for c in _bvh_channels(boxing)[1:])
     with pytest.raises(MocapFormatError, match=r"Boxing_Toes.bvh:3199: 1 more frame lines than the 3069"):
-        read_bvh(BOXING, strict=True)
+        read_bvh(boxing, strict=True)
 
 
 def test_cmu_asf_amc_counts_and_units():
-    asf = read_asf(CMU / "asfamc" / "02.asf")
+    asf = read_asf(mocap_path("cmu/asfamc/02.asf"))
     assert asf.angle_unit == "deg" and asf.length_scale == pytest.approx(0.45)
     assert asf.root_order == ["tx", "ty", "tz", "rx", "ry", "rz"]
-    m = read_amc(CMU / "asfamc" / "02_05.amc", asf)
+    m = read_amc(mocap_path("cmu/asfamc/02_05.amc"), asf)
     assert len(m.skeleton.names) == 31 and m.first_frame == 1
     assert m.frame_count == 1854 and m.fps == 120.0
-    assert read_motion(CMU / "asfamc" / "09_06.amc").frame_count == 141
+    assert read_motion(mocap_path("cmu/asfamc/09_06.amc")).frame_count == 141
 
 
 def test_asf_amc_and_its_bvh_conversion_agree_on_every_bone_direction():
     """Two independent readers, two formats, one recording: bones must point the same way."""
-    amc = read_motion(CMU / "asfamc" / "01_01.amc")
-    bvh = read_bvh(CMU / "bvh" / "01_01.bvh")
+    amc = read_motion(mocap_path("cmu/asfamc/01_01.amc"))
+    bvh = read_bvh(mocap_path("cmu/bvh/01_01.bvh"))
     assert bvh.frame_count == amc.frame_count + 1  # frame 0 of the BVH is an added rest pose
     pa = amc.joint_positions(root=False)
     pb = bvh.joint_positions(root=False)[1:]
@@ -154,7 +155,7 @@ CORRUPTIONS = [
 
 @pytest.mark.parametrize("what,edit,message", CORRUPTIONS, ids=[c[0] for c in CORRUPTIONS])
 def test_corrupted_bvh_fails_naming_file_line_and_reason(tmp_path, what, edit, message):
-    text = (BANDAI / "dataset-1_punch_normal_001.bvh").read_text()
+    text = mocap_path(f"{BANDAI}/dataset-1_punch_normal_001.bvh").read_text()
     bad = tmp_path / "punch_corrupt.bvh"
     bad.write_text(edit(text))
     with pytest.raises(MocapFormatError, match=message) as info:
@@ -163,15 +164,15 @@ def test_corrupted_bvh_fails_naming_file_line_and_reason(tmp_path, what, edit, m
 
 
 def test_corrupted_asf_and_amc_fail_clearly(tmp_path):
-    asf_text = (CMU / "asfamc" / "02.asf").read_text()
-    amc_text = (CMU / "asfamc" / "02_05.amc").read_text()
+    asf_text = mocap_path("cmu/asfamc/02.asf").read_text()
+    amc_text = mocap_path("cmu/asfamc/02_05.amc").read_text()
     (tmp_path / "cut.asf").write_text(asf_text[: asf_text.index(":hierarchy")])
     with pytest.raises(MocapFormatError, match=r"cut.asf:\d+: truncated: no complete :hierarchy"):
         read_asf(tmp_path / "cut.asf")
     (tmp_path / "axis.asf").write_text(asf_text.replace("axis 0 0 20  XYZ", "axis 0 0 20  XYY", 1))
     with pytest.raises(MocapFormatError, match=r"axis.asf:\d+: axis order 'XYY' must be a permutation of XYZ"):
         read_asf(tmp_path / "axis.asf")
-    asf = read_asf(CMU / "asfamc" / "02.asf")
+    asf = read_asf(mocap_path("cmu/asfamc/02.asf"))
     lines = amc_text.splitlines()
     wrong = list(lines)
     idx = next(i for i, l in enumerate(lines) if l.startswith("rradius"))

@@ -14,14 +14,18 @@ from shared import ares
 from shared.mocap import Motion, read_bvh, read_motion
 from shared.mocap.retarget import TARGET_MEDIAN_DEG, Retargeter
 from shared.mocap.skeletons import SkeletonMap, SkeletonMapError, find_map
+from tests.conftest import mocap_path
 
-MOCAP = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
-CLIPS = {
-    "bandai-namco": MOCAP / "bandai-namco-1" / "dataset-1_punch_normal_001.bvh",
-    "cmu-asf": MOCAP / "cmu" / "asfamc" / "02_05.amc",
-    "cmu-bvh": MOCAP / "cmu" / "bvh" / "01_01.bvh",
-    "boxing-toes": MOCAP / "other" / "Boxing_Toes.bvh",
+CLIPS = {  # dataset map name -> clip, relative to the mocap folder
+    "bandai-namco": "bandai-namco-1/dataset-1_punch_normal_001.bvh",
+    "cmu-asf": "cmu/asfamc/02_05.amc",
+    "cmu-bvh": "cmu/bvh/01_01.bvh",
+    "boxing-toes": "other/Boxing_Toes.bvh",
 }
+
+
+def clip(name: str) -> Path:
+    return mocap_path(CLIPS[name])
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +36,8 @@ def rt() -> Retargeter:
 @pytest.fixture(scope="module")
 def clips() -> dict[str, Motion]:
     out = {}
-    for name, path in CLIPS.items():
-        m = read_motion(path)
+    for name in CLIPS:
+        m = read_motion(clip(name))
         out[name] = m if m.frame_count <= 700 else m.frames(0, 700)
     return out
 
@@ -64,12 +68,13 @@ def test_rest_pose_retargets_to_the_zero_pose(rt, clips, name):
     result = rt(rest, smap)
     assert result.q.shape == (1, ares.DOF_COUNT)
     assert np.abs(result.q).max() < 1e-6, ares.DOF_NAMES[int(np.abs(result.q).argmax())]
+    assert not result.clamped.any() and result.clamp_counts == {}  # the zero pose is inside every limit
     assert result.quality.median_deg < 1e-3
 
 
 def test_cmu_bvh_rest_frame_lines_every_bone_up_with_ares(rt):
     """Frame 0 of the cgspeed conversion is its T-pose: every bone must point like Ares's."""
-    result = rt(read_bvh(CLIPS["cmu-bvh"]).frames(0, 3))
+    result = rt(read_bvh(clip("cmu-bvh")).frames(0, 3))
     # most bones exactly; the calibrated rest twists (tuned on motion, not on this frame) push a few
     # forearm/hand DOFs into their limits here, and the spine chord bends over 24 joints
     errors = np.array(list(result.quality.per_limb.values()))
@@ -85,24 +90,43 @@ def test_limb_direction_error_is_under_target_on_real_clips(rt, clips, name):
     assert len(arms) == 4 and max(arms) <= TARGET_MEDIAN_DEG, q.per_limb
     lim = rt.robot.limits
     assert np.all(result.q >= lim[:, 0] - 1e-12) and np.all(result.q <= lim[:, 1] + 1e-12)
-    assert 0.0 <= result.clamp_rate <= 1.0 and result.clamped.shape == (result.frame_count,)
+    # the clamp bookkeeping agrees with the angles: a DOF counted as clamped in a frame sits at
+    # its limit there, every flagged frame has such a DOF, and the rate is the flagged fraction
+    at_limit = (np.abs(result.q - lim[:, 0]) < 1e-12) | (np.abs(result.q - lim[:, 1]) < 1e-12)
+    assert result.clamped.shape == (result.frame_count,) and at_limit[result.clamped].any(axis=1).all()
+    assert all(count <= at_limit[:, ares.DOF_NAMES.index(dof)].sum() for dof, count in result.clamp_counts.items())
+    assert result.clamp_rate == result.clamped.mean()
+    assert sum(result.clamp_counts.values()) >= result.clamped.sum()
+
+
+def _left_elbow_flexed(rt: Retargeter, degrees: float):
+    """Boxing's T-pose with the left forearm swung about the source y axis (-90°: straight forward)."""
+    motion = read_bvh(clip("boxing-toes")).frames(0, 1)
+    smap = find_map(motion).model_copy(update={"twist_deg": {}})
+    sk = motion.skeleton
+    world = [Rotation.identity()] * len(sk.names)
+    flex = Rotation.from_euler("y", degrees, degrees=True)  # source +x (left) -> +z (forward) for -90
+    for j in ("LeftElbow", "LeftWrist"):
+        world[sk.index(j)] = flex
+    return rt(_posed(motion, world), smap)
 
 
 def test_elbow_flexion_maps_to_the_elbow_hinge(rt):
     """Boxing's zero pose is a T-pose; swinging the left forearm 90° forward is l_elbow_z = -90°."""
-    motion = read_bvh(CLIPS["boxing-toes"]).frames(0, 1)
-    smap = find_map(motion).model_copy(update={"twist_deg": {}})
-    sk = motion.skeleton
-    world = [Rotation.identity()] * len(sk.names)
-    world[sk.index("Hips")] = Rotation.identity()
-    flex = Rotation.from_euler("y", -90, degrees=True)  # source +x (left) -> +z (forward)
-    for j in ("LeftElbow", "LeftWrist"):
-        world[sk.index(j)] = flex
-    result = rt(_posed(motion, world), smap)
+    result = _left_elbow_flexed(rt, -90)
     q = dict(zip(ares.DOF_NAMES, np.degrees(result.q[0])))
     assert q["l_elbow_z"] == pytest.approx(-90.0, abs=1e-6)
     assert abs(q["l_elbow_x"]) < 1e-6 and abs(q["l_elbow_y"]) < 1e-6
     assert abs(q["r_elbow_z"]) < 1e-6
+    assert not result.clamped.any()  # inside l_elbow_z's [-150°, 5°]
+
+
+def test_an_elbow_bent_backwards_is_clamped_and_counted(rt):
+    """30° the wrong way: l_elbow_z stops at its +5° limit, and that frame and DOF are reported."""
+    result = _left_elbow_flexed(rt, 30)
+    q = dict(zip(ares.DOF_NAMES, np.degrees(result.q[0])))
+    assert q["l_elbow_z"] == pytest.approx(np.degrees(rt.robot.limits[ares.DOF_NAMES.index("l_elbow_z"), 1]), abs=1e-9)
+    assert result.clamped.tolist() == [True] and result.clamp_counts == {"l_elbow_z": 1} and result.clamp_rate == 1.0
 
 
 def test_resampling_changes_the_rate_not_the_motion(rt, clips):
@@ -121,7 +145,7 @@ def test_map_errors_are_specific(tmp_path, clips):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(data))
     with pytest.raises(SkeletonMapError, match=r"does not fit .*Boxing_Toes.bvh: no joints Thorax"):
-        SkeletonMap.load(bad).check_skeleton(clips["boxing-toes"].skeleton, str(CLIPS["boxing-toes"]))
+        SkeletonMap.load(bad).check_skeleton(clips["boxing-toes"].skeleton, str(clip("boxing-toes")))
     data["joints"][0]["ares"] = ["spine_01", "l_elbowz"]
     bad.write_text(json.dumps(data))
     with pytest.raises(SkeletonMapError, match=r"bad.json: joints: 'l_elbowz' is not an Ares joint"):
@@ -132,7 +156,7 @@ def test_twist_calibration_finds_bandai_namcos_turned_joint_frames(rt):
     """Bandai-Namco's right-side frames are turned 180° against the left, its chest and neck 90°:
     only the motion can tell (bone directions cannot), and the calibration must find it."""
     smap = SkeletonMap.load(Path(__file__).resolve().parents[2] / "models" / "skeletons" / "bandai-namco.json")
-    twists = rt.calibrate([read_motion(CLIPS["bandai-namco"].with_name("dataset-1_punch_normal_002.bvh"))],
+    twists = rt.calibrate([read_motion(clip("bandai-namco").with_name("dataset-1_punch_normal_002.bvh"))],
                           smap.model_copy(update={"twist_deg": None}), frames_per_clip=30)
 
     def off(angle: float, target: float) -> float:
@@ -147,7 +171,7 @@ def test_twist_calibration_finds_bandai_namcos_turned_joint_frames(rt):
 
 def test_a_cut_of_a_clip_keeps_the_clips_rest_frame(rt):
     """CMU BVH takes its rest from frame 0: retargeting frames 500..600 must still use frame 0."""
-    motion = read_bvh(CLIPS["cmu-bvh"])
+    motion = read_bvh(clip("cmu-bvh"))
     whole = rt(motion, quality=False)
     cut = rt(motion, quality=False, start=500, end=600)
     assert list(cut.frames[[0, -1]]) == [500, 599]
