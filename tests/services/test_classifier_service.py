@@ -109,8 +109,8 @@ def test_exemplar_is_recognized_other_primitive_is_not_and_streams_are_independe
     assert wait_for(lambda: len(results.where(ra)) == 60 and len(results.where(rb)) == 60, timeout=20)
     got_a, got_b = results.where(ra), results.where(rb)
     assert [r.seq for r in got_a] == list(range(60)) and [r.frames for r in got_a] == list(range(1, 61))
-    assert np.mean([r.decision for r in got_a]) > 0.9  # the jab is a jab
-    assert np.mean([r.decision for r in got_b]) < 0.3  # the hook is not (they share the guard start)
+    assert np.mean([r.decision for r in got_a]) == 1.0  # the jab is a jab, every frame (measured)
+    assert np.mean([r.decision for r in got_b]) < 0.15  # the hook is not but near the shared guard: measured 7/60
     # independent streams: each equals the classifier pushed with that stream alone, exactly
     for got, frames in ((got_a, fa), (got_b, fb)):
         want = expected(jab_classifier, frames[:, [ares.DOF_NAMES.index(d) for d in jab.dofs]])

@@ -41,7 +41,7 @@ def test_10_rbfs_are_measurably_worse():
     y = smooth(300, 12, seed=3)
     t = np.linspace(0, 1, 300)
     mse = {k: ((rbf.evaluate(rbf.fit_coefficients(t, y, k), t) - y) ** 2).mean() for k in (10, 25)}
-    assert mse[10] > 100 * mse[25]
+    assert mse[10] > 1e6 * mse[25]  # measured 1.0e7: 1.4e-8 against 1.4e-15 rad²
 
 
 def test_normalize_time_and_fit_trajectory():
@@ -68,14 +68,21 @@ def test_bad_inputs_raise_clear_errors(call, message):
 
 
 def test_coefficients_stay_well_scaled_on_dense_segments():
-    # Dense samples (like 1 kHz-resampled mocap): the exact minimum-norm fit has large cancelling
-    # coefficients; a truncated fit keeps them near the joint angles, still far inside 1e-6 rad².
+    # Dense samples (like 1 kHz-resampled mocap): a truncated fit (rcond=1e-5; the nearest singular
+    # values are 3.1e-5 and 9.4e-6 of the largest, so the cut is not at the edge of one) keeps the
+    # coefficients near the joint angles and the trajectory within 1e-9 rad² of the samples, and
+    # it follows the default fit's trajectory, whatever the default's coefficients are.
     t = np.linspace(0, 1, 1000)
     y = smooth(1000, 12, seed=9)
-    plain = rbf.fit_coefficients(t, y, 25)
     truncated = rbf.fit_coefficients(t, y, 25, rcond=1e-5)
-    assert np.abs(plain).max() > 100 * np.abs(y).max()
-    assert np.abs(truncated).max() < 2 * np.abs(y).max()
-    assert ((rbf.evaluate(truncated, t) - y) ** 2).mean(axis=0).max() < 1e-8
+    assert np.abs(truncated).max() < 2 * np.abs(y).max()  # measured 2.90 rad against |y| ≤ 1.79 rad
+    assert ((rbf.evaluate(truncated, t) - y) ** 2).mean(axis=0).max() < 1e-9  # measured 7.8e-10 rad²
+    dense = np.linspace(0, 1, 7919)
+    default = rbf.evaluate(rbf.fit_coefficients(t, y, 25), dense)
+    assert np.abs(rbf.evaluate(truncated, dense) - default).max() < 2e-4  # measured 1.5e-4 rad
+    # On noisy samples (σ = 0.01 rad) the truncated fit stays bounded and smooths the noise away:
+    # within 3e-6 rad² of the noise-free curve (measured 2.3e-6), against the noise's 1e-4.
     noisy = y[:, :4] + np.random.default_rng(5).normal(0, 0.01, (1000, 4))
-    assert np.abs(rbf.fit_coefficients(t, noisy, 25, rcond=1e-5)).max() < 1e-4 * np.abs(rbf.fit_coefficients(t, noisy, 25)).max()
+    smoothed = rbf.fit_coefficients(t, noisy, 25, rcond=1e-5)
+    assert np.abs(smoothed).max() < 25 * np.abs(y).max()  # measured 34 rad (19x); the exact fit: 6.5e6
+    assert ((rbf.evaluate(smoothed, t) - y[:, :4]) ** 2).mean(axis=0).max() < 3e-6

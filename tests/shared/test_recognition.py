@@ -190,7 +190,8 @@ def test_other_movements_are_mostly_rejected(strike12, n):
     other = np.vstack([performance(o, random_adverbs(o, rng), 80) for o in others for _ in range(3)])
     noise = rng.uniform(-math.pi, math.pi, (300, 12))
     constant = np.repeat(rng.uniform(-1.5, 1.5, (10, 12)), 20, axis=0)
-    assert clf.batch(other).decision.mean() <= 0.05
+    # measured 0 of 720, 300 and 200 frames for n = 1 and 2
+    assert clf.batch(other).decision.mean() <= 0.01
     assert clf.batch(noise).decision.mean() == 0.0
     assert clf.batch(constant).decision.mean() <= 0.01
 
@@ -200,9 +201,11 @@ def test_phase_tracks_normalized_time(strike12):
     clf = Classifier(prim, n=2, cache_dir=cache)
     t = np.linspace(0, 1, 100)
     res = clf.batch(prim.trajectory(prim.exemplar_adverbs[2], t))
-    # Away from the still start and end postures, the estimate is within a few bins.
+    # Away from the still start and end postures, the estimate is within a bin (1/128 = 0.0078):
+    # median error measured 0.003, worst 0.063.
     mid = (t > 0.15) & (t < 0.85)
-    assert np.median(np.abs(res.phase[mid] - t[mid])) < 0.03
+    assert np.median(np.abs(res.phase[mid] - t[mid])) < 0.005
+    assert np.abs(res.phase[mid] - t[mid]).max() < 0.08
     assert ((res.phase >= 0) & (res.phase <= 1)).all()
 
 
@@ -256,8 +259,11 @@ def test_n_from_1_to_8_runs_and_history_only_removes_false_positives(strike12):
     # A movement of the primitive played backwards: every frame is in the space, the order is not.
     backwards = performance(prim, random_adverbs(prim, rng), 100)[::-1]
     rates = {n: Classifier(prim, n=n, cache_dir=cache).batch(backwards).decision.mean() for n in range(1, 9)}
-    assert rates[1] > 0.5
-    assert rates[8] < rates[1]
+    # measured 1.0 for n = 1..3, then 0.99, 0.97, 0.95, 0.91, 0.76: each extra frame of history
+    # can only reject more
+    assert rates[1] == 1.0
+    assert all(rates[n + 1] <= rates[n] for n in range(1, 8)), rates
+    assert rates[8] <= 0.8, rates
 
 
 def test_a_state_of_another_classifier_is_refused(cache):
@@ -342,7 +348,8 @@ def test_authored_primitives_recognize_their_own_movements(strikes):
 
 def test_authored_primitives_mostly_reject_each_other(strikes):
     # Strikes over the same arm's DOFs all leave from and return to the guard posture, so the
-    # frames near the start and end are shared: measured ~10-15 % accepted, the rest rejected.
+    # frames near the start and end are shared: measured 9.0-15.0 % accepted (worst: shield's
+    # classifier on jabs), the rest rejected.
     rng = np.random.default_rng(42)
     rates = {}
     for name, clf in strikes.items():
@@ -351,8 +358,8 @@ def test_authored_primitives_mostly_reject_each_other(strikes):
                 continue
             frames = np.vstack([performance(other.primitive, random_adverbs(other.primitive, rng), 100) for _ in range(5)])
             rates[(name, other_name)] = float(clf.batch(frames).decision.mean())
-    assert len(rates) >= 6
-    assert max(rates.values()) <= 0.25, rates
+    assert len(rates) == 8  # left arm: jab, hook, shield (3 x 2); right arm: elbow, uppercut (2 x 1)
+    assert max(rates.values()) <= 0.17, rates
 
 
 def test_many_dofs_do_not_underflow(cache):

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import base64
+import io
 import json
 import math
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +14,10 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import breakup_chunk
 
 from shared import ares
 from shared.codec import JointCommand, JointState, decode_message, encode_joint_command, encode_joint_state, encode_message
@@ -172,9 +177,12 @@ def test_mcap_reads_back_with_counts_schemas_and_metadata(tmp_path):
         decode_message(RECORD_TYPES[schema.name], message.data)
     assert got == counts == {"robot/ares/joint_states": 200, "recognition/robot/ares/jab": 50, "_raw/robot/ares/events": 20}
     assert summary.statistics.message_count == 270
-    assert len(summary.chunk_indexes) > 5  # bounded in size: ~4.3 kB frames, 64 kB chunks
     assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
-    assert all(ci.uncompressed_size < 64 * 1024 + 8 * 1024 for ci in summary.chunk_indexes)
+    # bounded in size: each chunk is closed by the first message that takes it to 64 KiB (~3.3 kB
+    # frames: 14 chunks here), the last one by close()
+    *full_chunks, last = summary.chunk_indexes
+    assert len(full_chunks) >= 10 and all(64 * 1024 <= ci.uncompressed_size < 64 * 1024 + 8 * 1024 for ci in full_chunks)
+    assert last.uncompressed_size < 64 * 1024 + 8 * 1024
     assert meta[0].name == "ares.recorder" and meta[0].metadata["part"] == "0" and "config" in meta[0].metadata
     proc = subprocess.run([str(RERUN), "mcap", "check", str(tmp_path / "a.mcap")], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -222,23 +230,33 @@ def test_recover_truncated_file_keeps_every_complete_chunk(tmp_path):
     sink.close()
     full, _, summary = read_all(tmp_path / "full.mcap")
     data = (tmp_path / "full.mcap").read_bytes()
-    per_chunk = max(ci.message_end_time - ci.message_start_time + 1 for ci in summary.chunk_indexes)
+    # where each chunk record ends in the file, and how many messages it holds
+    chunk_ends = [(ci.chunk_start_offset + ci.chunk_length, messages_in_chunk(data, ci)) for ci in summary.chunk_indexes]
+    assert len(chunk_ends) > 10 and sum(n for _, n in chunk_ends) == len(full)
     for cut in (0.3, 0.61, 0.9, 0.999):
+        size = int(len(data) * cut)
         broken = tmp_path / f"cut{cut}.mcap"
-        broken.write_bytes(data[: int(len(data) * cut)])
+        broken.write_bytes(data[:size])
         out = tmp_path / f"cut{cut}.recovered.mcap"
         report = recover(broken, out)
         assert report.truncated and not report.complete
         got, meta, _ = read_all(out)
-        # a prefix of the original, in order, losing at most the chunk that was cut
+        # a prefix of the original, in order: exactly the messages of the chunks that end before
+        # the cut, so only the chunk that was cut is lost
         assert [m.data for _, _, m in got] == [m.data for _, _, m in full[: len(got)]]
-        expected_min = sum(1 for _, _, m in full if m.log_time < 1_000 + int(300 * cut) - per_chunk * 2)
-        assert report.messages == len(got) >= expected_min
+        assert report.messages == len(got) == sum(n for end, n in chunk_ends if end <= size)
         assert meta and meta[0].name == "ares.recorder"
         proc = subprocess.run([str(RERUN), "mcap", "check", str(out)], capture_output=True, text=True)
         assert proc.returncode == 0, proc.stdout + proc.stderr
     report = recover(tmp_path / "full.mcap", tmp_path / "again.mcap")
     assert report.complete and not report.truncated and report.messages == len(full)
+
+
+def messages_in_chunk(data: bytes, index) -> int:
+    """Messages in the chunk record a ChunkIndex points at (opcode, u64 length, then the record)."""
+    (length,) = struct.unpack_from("<Q", data, index.chunk_start_offset + 1)
+    body = data[index.chunk_start_offset + 9:index.chunk_start_offset + 9 + length]
+    return sum(isinstance(r, Message) for r in breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body)))))
 
 
 def test_recover_rejects_non_mcap(tmp_path):
@@ -274,7 +292,10 @@ def test_recover_command_reports_counts(tmp_path, capsys):
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     assert main([str(tmp_path / "cut.mcap")]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert report["truncated"] and 0 < report["messages"] < 50 + 13 + 5
+    summary = read_all(tmp_path / "k.mcap")[2]
+    kept = sum(messages_in_chunk(data, ci) for ci in summary.chunk_indexes
+               if ci.chunk_start_offset + ci.chunk_length <= len(data) // 2)
+    assert report["truncated"] and report["messages"] == kept > 0  # the chunks before the cut (33 of 68 messages)
     assert len(read_all(tmp_path / "cut.recovered.mcap")[0]) == report["messages"]
     (tmp_path / "not.mcap").write_bytes(b"nope")
     assert main([str(tmp_path / "not.mcap")]) == 2
