@@ -2,10 +2,27 @@
 
 It starts a router (inside this process), the MuJoCo simulator, the controller, one classifier per
 primitive and the recorder; asks the controller to perform each of the five primitives at a target
-inside its exemplar range; replays a short piece of human motion capture (when ``--mocap`` names a
-file, by default the boxing clip in ``../shared/mocap`` if present); then stops every process with
-SIGTERM and prints what each classifier decided during each movement, as a table and one JSON line.
-The MCAP and Rerun recordings land in ``--out``.
+inside its exemplar range, each after ``--rest-s`` at the guard; replays a short piece of human
+motion capture (when ``--mocap`` names a file, by default a Bandai-Namco punch in the mocap folder,
+``$ARES_MOCAP_DIR`` or ``../shared/mocap``, if present); then stops every process with SIGTERM and
+prints what each classifier decided, as a table and one JSON line. The MCAP and Rerun recordings
+land in ``--out``.
+
+The JSON line (what the end-to-end test reads):
+
+* ``movements``: per movement, the primitive, target, id, duration, how it ``ended`` and
+  ``recognized_fraction``: per classifier, the fraction of the results whose frame stamp lies in
+  [started, finished] that said yes;
+* ``rest``: ``frames`` (robot frames heard at the guard: from each ``posture_achieved`` before a
+  movement to its start) and ``recognized_fraction`` per classifier over those frames;
+* ``robot``: ``frames_heard`` (joint_states frames this process heard from the first rest to the
+  last movement's end) and ``frames_classified`` per classifier (distinct frames with a result);
+* ``mocap`` (or null): ``file``, ``exit_code``, ``frames_in_clip`` and ``frames_published`` (the
+  replayer's own counts), ``frames_heard`` (by this process), and per classifier
+  ``frames_classified`` (distinct frames with a result), ``first_frame_classified`` (the lowest
+  seq with a result: the frames before it never reached that classifier) and
+  ``frames_recognized`` (results saying yes);
+* ``exit_codes`` per process, ``files`` in ``--out``.
 
 Run: ``ares demo`` · then ``.venv/bin/rerun recordings/demo-<time>/demo.rrd`` to watch it.
 """
@@ -31,25 +48,46 @@ from services.demo.stack import REPO, Stack
 from services.perform.main import perform
 from shared import keys
 from shared.bus import BusError
-from shared.codec import CodecError, decode_message
+from shared.codec import CodecError, decode_joint_state, decode_message
 from shared.config import DEFAULT_ENDPOINT
-from shared.messages import ControllerEvent, PerformRequest, RecognitionResult
+from shared.messages import ControllerEvent, PerformRequest, RecognitionResult, ServiceStats
+from shared.mocap import mocap_dir
 from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.service import setup_logging
 
 log = logging.getLogger("ares.demo")
 PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
-DEFAULT_MOCAP = REPO.parent / "shared" / "mocap" / "bandai-namco-1" / "dataset-1_punch_normal_002.bvh"
+DEFAULT_MOCAP = "bandai-namco-1/dataset-1_punch_normal_002.bvh"  # in the mocap folder
 
 
 @dataclass
 class Observations:
-    """Controller events and recognition results heard on the bus, by stream."""
+    """Controller events, joint frames (stamp by seq, per stream) and recognition results heard on the bus."""
 
     events: list[ControllerEvent] = field(default_factory=list)
-    results: dict[tuple[str, str, str], list[tuple[float, bool, float]]] = field(default_factory=lambda: defaultdict(list))
+    # (source, stream, primitive) -> [(frame stamp, frame seq, decision, probability)]
+    results: dict[tuple[str, str, str], list[tuple[float, int, bool, float]]] = field(default_factory=lambda: defaultdict(list))
+    frames: dict[tuple[str, str], dict[int, float]] = field(default_factory=lambda: defaultdict(dict))
+    stats: dict[str, ServiceStats] = field(default_factory=dict)  # last stats per service/instance key
     lock: threading.Lock = field(default_factory=threading.Lock)
     finished: threading.Condition = field(default_factory=threading.Condition)
+
+    def on_frame(self, sample) -> None:
+        try:
+            state = decode_joint_state(sample.payload.to_bytes())
+        except CodecError:
+            return
+        source, stream = keys.stream_of(str(sample.key_expr))
+        with self.lock:
+            self.frames[(source, stream)][state.seq] = state.stamp
+
+    def on_stats(self, sample) -> None:
+        try:
+            stats = decode_message(ServiceStats, sample.payload.to_bytes())
+        except CodecError:
+            return
+        with self.lock:
+            self.stats[f"{stats.service}/{stats.instance}"] = stats
 
     def on_event(self, sample) -> None:
         try:
@@ -66,20 +104,38 @@ class Observations:
         except CodecError:
             return
         with self.lock:
-            self.results[(r.source, r.stream, r.primitive)].append((r.stamp, r.decision, r.probability))
+            self.results[(r.source, r.stream, r.primitive)].append((r.stamp, r.seq, r.decision, r.probability))
 
-    def wait_end(self, request_id: str, timeout: float) -> ControllerEvent | None:
-        def ended():
-            return next((e for e in self.events if e.id == request_id and e.kind in ("finished", "preempted")), None)
+    def wait_event(self, match, timeout: float) -> ControllerEvent | None:
+        """The first event (in arrival order) for which ``match(event)`` holds, waiting up to ``timeout``."""
+        def found():
+            return next((e for e in self.events if match(e)), None)
 
         with self.finished:
-            self.finished.wait_for(lambda: ended() is not None, timeout)
-            return ended()
+            self.finished.wait_for(lambda: found() is not None, timeout)
+            return found()
+
+    def wait_end(self, request_id: str, timeout: float) -> ControllerEvent | None:
+        return self.wait_event(lambda e: e.id == request_id and e.kind in ("finished", "preempted"), timeout)
+
+    def decisions(self, source: str, stream: str, primitive: str, windows: list[tuple[float, float]]) -> list[bool]:
+        """Decisions on the frames whose stamp lies in any of the [start, end) windows."""
+        with self.lock:
+            rows = list(self.results.get((source, stream, primitive), []))
+        return [d for t, _, d, _ in rows if any(a <= t < b for a, b in windows)]
 
     def decided_fraction(self, source: str, stream: str, primitive: str, start: float, end: float) -> float | None:
-        with self.lock:
-            rows = [d for t, d, _ in self.results.get((source, stream, primitive), []) if start <= t <= end]
+        rows = self.decisions(source, stream, primitive, [(start, end + 1e-9)])
         return float(np.mean(rows)) if rows else None
+
+    def classified_frames(self, source: str, stream: str, primitive: str, start: float, end: float) -> int:
+        """Distinct frames (by seq) with a result whose stamp lies in [start, end]."""
+        with self.lock:
+            return len({s for t, s, _, _ in self.results.get((source, stream, primitive), []) if start <= t <= end})
+
+    def heard_frames(self, source: str, stream: str, start: float = -np.inf, end: float = np.inf) -> int:
+        with self.lock:
+            return sum(1 for t in self.frames.get((source, stream), {}).values() if start <= t <= end)
 
 
 def target_inside(primitive: Primitive, rng: np.random.Generator) -> list[float]:
@@ -92,7 +148,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ares demo", description=__doc__.split("\n")[0])
     parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="where the demo's router listens")
     parser.add_argument("--out", default=None, help="output folder (default recordings/demo-<UTC time>)")
-    parser.add_argument("--mocap", default=str(DEFAULT_MOCAP), help="mocap file to replay ('' = none)")
+    parser.add_argument("--mocap", default=None,
+                        help=f"mocap file to replay ('' = none; default <mocap folder>/{DEFAULT_MOCAP})")
+    parser.add_argument("--rest-s", type=float, default=0.5, help="seconds at the guard before each movement")
     parser.add_argument("--rounds", type=int, default=1, help="how many times to perform the five primitives")
     parser.add_argument("--seed", type=int, default=7, help="seed of the random targets")
     parser.add_argument("--no-rrd", action="store_true", help="record MCAP only")
@@ -104,7 +162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     primitives = {name: Primitive.load(PRIMITIVES_DIR / f"{name}.json") for name in PRIMITIVES}
     obs = Observations()
-    summary: dict = {"out": str(out), "movements": [], "mocap": None}
+    summary: dict = {"out": str(out), "movements": [], "rest": None, "robot": None, "mocap": None}
+    rests: list[tuple[float, float]] = []  # [guard achieved, next movement started) in sim time
 
     try:
         stack = Stack(args.endpoint, out / "logs")
@@ -119,6 +178,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         stack.session.declare_subscriber(keys.events("ares"), obs.on_event)
         stack.session.declare_subscriber(keys.ALL_RECOGNITION.replace("**", "*/*/*"), obs.on_result)
+        stack.session.declare_subscriber(keys.joint_states("ares"), obs.on_frame)
+        stack.session.declare_subscriber(keys.mocap_joint_states("human"), obs.on_frame)
+        stack.session.declare_subscriber(keys.service_stats("replayer", "human"), obs.on_stats)
         record_args = ["--mcap", str(out / "demo.mcap")] + ([] if args.no_rrd else ["--rrd", str(out / "demo.rrd")])
         stack.start("recorder", *record_args)
         stack.start("simulator", "--pace", "realtime")
@@ -132,8 +194,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"ares demo: {exc}", file=sys.stderr)
             return 2
 
+        last_end = -np.inf
         for _ in range(args.rounds):
             for name, prim in primitives.items():
+                # rest at the guard first: a stream a user sees has rests between movements
+                guard = obs.wait_event(lambda e: e.kind == "posture_achieved" and e.sim_time >= last_end, timeout=15)
+                time.sleep(args.rest_s)
                 target = target_inside(prim, rng)
                 reply = perform(stack.session, "ares", PerformRequest(primitive=name, target=target), timeout_s=15)
                 if reply is None or not reply.accepted:
@@ -145,6 +211,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 row = {"primitive": name, "target": target, "id": reply.id,
                        "duration_s": reply.duration_s, "ended": end.kind if end else "timeout"}
                 if end is not None and start is not None:
+                    if guard is not None:
+                        rests.append((guard.sim_time, start))
+                    last_end = end.sim_time
                     time.sleep(0.3)  # let the last recognition results of the movement arrive
                     row["recognized_fraction"] = {
                         p: obs.decided_fraction("robot", "ares", p, start, end.sim_time) for p in PRIMITIVES
@@ -152,17 +221,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                 else:
                     status = 1
                 summary["movements"].append(row)
+        if rests:
+            first, last = rests[0][0], last_end
+            summary["rest"] = {"frames": sum(obs.heard_frames("robot", "ares", a, b - 1e-9) for a, b in rests),
+                               "recognized_fraction": {p: _mean(obs.decisions("robot", "ares", p, rests))
+                                                       for p in PRIMITIVES}}
+            summary["robot"] = {"frames_heard": obs.heard_frames("robot", "ares", first, last),
+                                "frames_classified": {p: obs.classified_frames("robot", "ares", p, first, last)
+                                                      for p in PRIMITIVES}}
 
-        mocap = Path(args.mocap) if args.mocap else None
+        mocap = mocap_dir() / DEFAULT_MOCAP if args.mocap is None else Path(args.mocap) if args.mocap else None
         if mocap is not None and mocap.exists():
             replay = stack.start("replayer", str(mocap), "--stream", "human", instance="human")
             replay.proc.wait(timeout=120)
             time.sleep(0.5)
             with obs.lock:
-                counts = {p: len(obs.results.get(("mocap", "human", p), [])) for p in PRIMITIVES}
-                fired = {p: int(sum(d for _, d, _ in obs.results.get(("mocap", "human", p), []))) for p in PRIMITIVES}
-            summary["mocap"] = {"file": str(mocap), "exit_code": replay.proc.returncode,
-                                "frames_classified": counts, "frames_recognized": fired}
+                seqs = {p: {seq for _, seq, _, _ in obs.results.get(("mocap", "human", p), [])} for p in PRIMITIVES}
+                fired = {p: int(sum(d for _, _, d, _ in obs.results.get(("mocap", "human", p), []))) for p in PRIMITIVES}
+                replayer = obs.stats.get("replayer/human")
+            summary["mocap"] = {
+                "file": str(mocap), "exit_code": replay.proc.returncode,
+                "frames_in_clip": int(replayer.gauges.get("frames_in_clip", -1)) if replayer else None,
+                "frames_published": replayer.counters.get("frames_published", 0) if replayer else None,
+                "frames_heard": obs.heard_frames("mocap", "human"),
+                "frames_classified": {p: len(v) for p, v in seqs.items()},
+                "first_frame_classified": {p: min(v, default=None) for p, v in seqs.items()},
+                "frames_recognized": fired}
         elif mocap is not None:
             log.warning("mocap file %s not found; skipping the replay", mocap)
     finally:
@@ -177,6 +261,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return status
 
 
+def _mean(rows: list[bool]) -> float | None:
+    return float(np.mean(rows)) if rows else None
+
+
 def print_table(summary: dict) -> None:
     header = f"{'performed':<10} {'ended':<9}" + "".join(f"{p:>9}" for p in PRIMITIVES)
     print("\nFraction of the movement's frames each classifier recognized (robot/ares):")
@@ -185,6 +273,10 @@ def print_table(summary: dict) -> None:
         fr = row.get("recognized_fraction") or {}
         cells = "".join(f"{'-' if fr.get(p) is None else f'{fr[p]:.0%}':>9}" for p in PRIMITIVES)
         print(f"{row['primitive']:<10} {row['ended']:<9}{cells}")
+    if summary.get("rest"):
+        fr = summary["rest"]["recognized_fraction"]
+        cells = "".join(f"{'-' if fr.get(p) is None else f'{fr[p]:.0%}':>9}" for p in PRIMITIVES)
+        print(f"{'(at rest)':<10} {'':<9}{cells}   over {summary['rest']['frames']} frames at the guard")
     if summary.get("mocap"):
         m = summary["mocap"]
         print(f"\nMocap replay {Path(m['file']).name}: frames recognized per classifier "
