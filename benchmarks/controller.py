@@ -2,16 +2,26 @@
 
 Starts a Zenoh router (in this process), the simulator (real-time pace, physics on) and the
 controller as subprocesses, then performs ``--count`` random primitives (seeded) at random
-in-range targets with random durations, one after another, each sent once the guard is regained.
+in-range targets with random durations (0.3-0.8 s), one after another, each sent once the guard
+is regained.
 
+Keys of the JSON object (the last line printed):
+
+* ``benchmark``: "controller".
 * ``command_to_first_joint_command_ms``: median wall time from sending the perform query to
-  receiving the first joint command of that movement (commands carry the movement id as source);
-* ``duration_error_ticks``: max |(finished − started) − requested| in control ticks (1/rate);
+  receiving the first joint command of that movement (commands carry the movement id as their
+  source), over the movements sent with the guard held; ``command_to_first_joint_command_ms_p90``.
+* ``duration_error_ticks``: max over completed movements of |(finished − started) − requested|,
+  in control ticks (1/100 s).
 * ``target_error_cm``: effector-to-target distance in the simulated joint state at the finished
-  stamp, median and max.
+  stamp: ``median`` and ``max`` over completed movements.
+* ``performs``: movements asked for; ``completed``: finished ones; ``failures``: the first five
+  that were not accepted or not finished (id and reason).
+* ``exit_codes``: of the simulator and controller after SIGTERM; ``load_average_1min``.
+* ``targets``, ``met``: latency ≤ 10 ms, duration error ≤ 1 tick, median target error ≤ 2 cm.
+* ``quick``: true for ``--quick`` (three movements: a smoke test).
 
-Run: ``.venv/bin/python benchmarks/controller.py [--count 50]``  (last line: one JSON object)
-Targets: command_to_first_joint_command_ms ≤ 10, duration_error_ticks ≤ 1, target_error_cm median ≤ 2.
+Run: ``.venv/bin/python benchmarks/controller.py [--count 50] [--quick]``
 """
 
 from __future__ import annotations
@@ -93,7 +103,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--count", type=int, default=50)
     parser.add_argument("--seed", type=int, default=20261214)
+    parser.add_argument("--quick", action="store_true", help="three movements (smoke test)")
     args = parser.parse_args()
+    if args.quick:
+        args.count = 3
+    load_before = os.getloadavg()[0]
     rng = np.random.default_rng(args.seed)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
@@ -153,9 +167,11 @@ def main() -> int:
         "duration_error_ticks": round(dur, 3),
         "target_error_cm": {"median": round(med, 3), "max": round(float(max(target_errors)), 3) if target_errors else None},
         "exit_codes": codes,
+        "load_average_1min": {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)},
         "targets": {"command_to_first_joint_command_ms": 10, "duration_error_ticks": 1, "target_error_cm_median": 2},
         "met": {"command_to_first_joint_command_ms": lat <= 10, "duration_error_ticks": dur <= 1 + 1e-6,
                 "target_error_cm_median": med <= 2},
+        "quick": args.quick,
     }
     print(json.dumps(result))
     return 0

@@ -1,12 +1,23 @@
-"""Retarget figures per dataset of ../shared/mocap: limb-direction error and clamp rate.
+"""Retarget figures per dataset of the mocap folder: limb-direction error and clamp rate.
 
 For every clip: read, retarget to Ares with the dataset's skeleton map (calibrated rest twists),
 then compare each limb's direction with Ares's forward kinematics on up to 600 frames per clip.
-Per dataset: the median over every (limb, frame) angle, mean, 90th percentile, the worst clip
-(by median, then mean), and the clamp rate (frames where some DOF was moved by more than 1° to its limit).
+The mocap folder is ``--mocap``, else ``$ARES_MOCAP_DIR``, else ``../shared/mocap``.
 
-Run: ``.venv/bin/python benchmarks/mocap.py [--mocap DIR] [--every N]``  (last line: one JSON object)
-Target: median ≤ 10° on every dataset.
+Keys of the JSON object (the last line printed):
+
+* ``benchmark``: "mocap".
+* ``datasets``: per dataset (``bandai-namco-1``, ``cmu-asfamc``, ``cmu-bvh``, ``boxing-toes``):
+  ``clips`` and ``frames`` retargeted, the skeleton ``map``; ``median_deg``, ``mean_deg``,
+  ``p90_deg`` over every (limb, checked frame) angle between the source bone and Ares's bone;
+  ``worst_clip`` (by median, then mean) with its ``worst_clip_median_deg`` / ``worst_clip_mean_deg``;
+  ``clamp_rate``: fraction of frames where some DOF was moved by more than 1° to its limit;
+  ``clamped_dof_frames_rate``: fraction of (frame, DOF) pairs so clamped; ``seconds`` taken;
+  ``meets_target``: median_deg ≤ 10.
+* ``target_median_deg`` (10), ``all_meet_target``; ``mocap``: the folder read.
+* ``quick``: true for ``--quick`` (the first clip of each dataset only: a smoke test).
+
+Run: ``.venv/bin/python benchmarks/mocap.py [--mocap DIR] [--every N] [--quick]``
 """
 
 from __future__ import annotations
@@ -37,12 +48,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mocap", type=Path, default=None, help="mocap root (default $ARES_MOCAP_DIR or ../shared/mocap)")
     parser.add_argument("--every", type=int, default=1, help="use every N-th clip of each dataset")
+    parser.add_argument("--quick", action="store_true", help="the first clip of each dataset (smoke test)")
     args = parser.parse_args(argv)
+    root = args.mocap or mocap_dir()
     logging.basicConfig(level="ERROR")
     rt = Retargeter()
-    out: dict = {"target_median_deg": TARGET_MEDIAN_DEG, "datasets": {}}
+    out: dict = {"benchmark": "mocap", "mocap": str(root), "target_median_deg": TARGET_MEDIAN_DEG, "datasets": {}}
     for name, pattern in DATASETS.items():
-        files = sorted(args.mocap.glob(pattern))[:: args.every]
+        files = sorted(root.glob(pattern))[:: args.every][: 1 if args.quick else None]
+        if not files:
+            raise SystemExit(f"benchmarks/mocap.py: no {pattern} in {root} (set --mocap or ARES_MOCAP_DIR)")
         angles, clamped, frames, clip_medians, t0 = [], 0, 0, {}, time.perf_counter()
         dof_clamps = 0
         for f in files:
@@ -68,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         print(name, json.dumps(out["datasets"][name]), file=sys.stderr)
     out["all_meet_target"] = all(d["meets_target"] for d in out["datasets"].values())
+    out["quick"] = args.quick
     print(json.dumps(out))
     return 0
 

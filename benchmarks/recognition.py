@@ -1,16 +1,40 @@
 """Benchmark of the §V classifier: µs per frame (batch) over n × j, per incremental call, table build.
 
-Run: ``.venv/bin/python benchmarks/recognition.py``  (last line: one JSON object)
-Targets: us_per_frame["n=2,j=12"] ≤ 1, incremental_us_per_call ≤ 3, table_build_s ≤ 5, and the
-cost growing linearly in n·j (fit a + b·j + c·n·j over the CPU times; µs per variable must not
-rise with n or j). Every time is a median of repeats, as wall clock (the target's measure) and
-as process CPU time (what the code costs; the machine's 2 cores are shared, so wall clock also
-holds other processes' load — the load average is reported). Streams are realistic: performances of the primitive at
-random adverbs and durations with transitions, interleaved with other primitives' movements.
+Streams are realistic: performances of a synthetic j-DOF primitive at random adverbs and
+durations with transitions, interleaved with other primitives' movements (``frames_per_stream``
+frames). Every time is a median of repeats, as wall clock (the target's measure) and as process
+CPU time (what the code costs; the machine's 2 cores are shared, so wall clock also holds other
+processes' load — the load average is reported).
+
+Keys of the JSON object (the last line printed):
+
+* ``benchmark``: "recognition"; ``frames_per_stream``: frames of each timed stream.
+* ``us_per_frame``: wall µs per frame of ``Classifier.batch`` over the stream, per ``"n=N,j=J"``
+  (n time points, j DOFs); ``us_per_frame_cpu``: the same in process CPU µs.
+* ``fast_settings``: the n = 2, j = 12 case with coarser tables (64 time bins, 2 cells per ε):
+  wall and CPU µs per frame and its per-frame ``stream_accuracy``.
+* ``linear_fit_us``: least-squares fit t = a + b·j + c·n·j of the CPU µs per frame, with the largest
+  relative deviation; ``us_per_variable``: CPU µs per (frame × n × j) at a few (n, j).
+* ``incremental_us_per_call`` / ``incremental_cpu_us_per_call``: µs per ``Classifier.push`` call
+  from Python (n = 2, j = 12), one frame at a time.
+* ``table_build_s``: median seconds to build the tables of the 9-exemplar, 12-DOF
+  ``table_primitive`` (the committed jab) with the default ``sampling``; ``table_mb``: their size.
+* ``stream_accuracy_j12``: per-frame accuracy (decision == ground truth) at j = 12 per n.
+* ``jab_n=2_us_per_frame`` / ``jab_n=2_cpu_us_per_frame``: the committed jab's classifier on a
+  stream of it and the primitives sharing its DOFs.
+* ``load_average_1min``: before and after; ``cpu``: a note on the machine.
+* ``targets``; ``met`` (wall clock) and ``met_cpu`` (CPU time): n=2,j=12 ≤ 1 µs per frame,
+  incremental ≤ 3 µs per call, table build ≤ 5 s, and ``linear_in_n_j``: µs per variable never
+  rises with n or j (within 10 %).
+* ``quick``: true for ``--quick`` (n ∈ {1, 2}, j ∈ {3, 12}, 1,000 frames, one repeat, one table
+  build: a smoke test).
+
+Run: ``.venv/bin/python benchmarks/recognition.py [--quick]``
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
@@ -35,7 +59,7 @@ REPEATS = 7
 TARGETS = {"n=2,j=12_us": 1.0, "incremental_us_per_call": 3.0, "table_build_s": 5.0}
 
 
-def timed(fn, repeats: int = REPEATS) -> tuple[float, float]:
+def timed(fn, repeats: int) -> tuple[float, float]:
     """Median wall-clock and median CPU (process) seconds of fn over repeats, after a warm-up.
     The CPU figure is what the code costs; the wall figure also holds other processes' load."""
     fn()  # warm-up (compilation, caches)
@@ -48,19 +72,24 @@ def timed(fn, repeats: int = REPEATS) -> tuple[float, float]:
     return float(np.median(wall)), float(np.median(cpu))
 
 
-def main() -> dict:
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a small grid, short streams, one repeat (smoke test)")
+    args = parser.parse_args(argv)
+    ns, js, frames_per_stream, repeats, builds_n = ((1, 2), (3, 12), 1_000, 1, 1) if args.quick else \
+        (NS, JS, FRAMES, REPEATS, 3)
     cache = Path(tempfile.mkdtemp(prefix="recognition-bench-"))
     load_before = os.getloadavg()[0]  # the machine is shared: say how busy it was
     grid: dict[str, float] = {}
     grid_cpu: dict[str, float] = {}
     accuracy: dict[str, float] = {}
-    for j in JS:
+    for j in js:
         prim = synthetic_primitive("strike", j, seed=j)
         others = [synthetic_primitive(f"other{s}", j, seed=1000 + 10 * j + s) for s in range(3)]
-        frames, truth = realistic_stream(prim, FRAMES, seed=j, others=others)
-        for n in NS:
+        frames, truth = realistic_stream(prim, frames_per_stream, seed=j, others=others)
+        for n in ns:
             clf = Classifier(prim, n=n, cache_dir=cache)
-            wall_s, cpu_s = timed(lambda: clf.batch(frames))
+            wall_s, cpu_s = timed(lambda: clf.batch(frames), repeats)
             grid[f"n={n},j={j}"] = round(wall_s / len(frames) * 1e6, 4)
             grid_cpu[f"n={n},j={j}"] = round(cpu_s / len(frames) * 1e6, 4)
             if j == 12:
@@ -69,26 +98,26 @@ def main() -> dict:
                     # Coarser discretization (the paper: speed "at the expense of accuracy by
                     # reducing sampling and interval search granularities").
                     fast = Classifier(prim, n=2, cache_dir=cache, time_bins=64, cells_per_epsilon=2)
-                    fast_us, fast_cpu = (x / len(frames) * 1e6 for x in timed(lambda: fast.batch(frames)))
+                    fast_us, fast_cpu = (x / len(frames) * 1e6 for x in timed(lambda: fast.batch(frames), repeats))
                     fast_acc = float((fast.batch(frames).decision == truth).mean())
 
     # Growth: the per-frame features (time sets, unconstrained masses) cost ∝ j and are reused
     # by the n windows a frame belongs to; each extra window position adds ∝ j constrained
     # masses. So t = a + b·j + c·n·j; report that fit, and that the cost per variable does not
     # grow (no super-linear term).
-    jj = np.array([j for n in NS for j in JS], dtype=float)
-    nj = np.array([n * j for n in NS for j in JS], dtype=float)
-    us = np.array([grid_cpu[f"n={n},j={j}"] for n in NS for j in JS])  # CPU: load-independent
+    jj = np.array([j for n in ns for j in js], dtype=float)
+    nj = np.array([n * j for n in ns for j in js], dtype=float)
+    us = np.array([grid_cpu[f"n={n},j={j}"] for n in ns for j in js])  # CPU: load-independent
     design = np.column_stack([np.ones_like(nj), jj, nj])
     (a, bj, bnj), *_ = np.linalg.lstsq(design, us, rcond=None)
     deviation = float(np.max(np.abs(us - design @ np.array([a, bj, bnj])) / us))
-    per_var = (us / nj).reshape(len(NS), len(JS))  # rows: n, columns: j
+    per_var = (us / nj).reshape(len(ns), len(js))  # rows: n, columns: j
     # Within 10 % noise, µs per variable never rises with n nor with j.
     sublinear = bool(np.all(per_var[1:] <= 1.1 * per_var[:-1]) and np.all(per_var[:, 1:] <= 1.1 * per_var[:, :-1]))
 
     # Incremental: one push per frame from Python, n=2, j=12.
     prim = synthetic_primitive("strike", 12, seed=12)
-    frames, _ = realistic_stream(prim, 20_000, seed=99, others=[synthetic_primitive("o", 12, seed=5)])
+    frames, _ = realistic_stream(prim, 20 * frames_per_stream // 12, seed=99, others=[synthetic_primitive("o", 12, seed=5)])
     clf = Classifier(prim, n=2, cache_dir=cache)
     rows = list(frames)
 
@@ -98,13 +127,13 @@ def main() -> dict:
         for row in rows:
             push(state, row)
 
-    incremental, incremental_cpu = (x / len(rows) * 1e6 for x in timed(pushes, repeats=5))
+    incremental, incremental_cpu = (x / len(rows) * 1e6 for x in timed(pushes, repeats=min(repeats, 5)))
 
     # Tables of a 9-exemplar, 12-DOF primitive: the authored jab if present, else a synthetic one.
     jab_path = REPO / "models" / "primitives" / "jab.json"
     table_prim = Primitive.load(jab_path) if jab_path.exists() else synthetic_primitive("jab", 12, seed=1)
     settings = SamplingSettings()
-    builds = [build_tables(table_prim, np.radians(0.75), settings) for _ in range(3)]
+    builds = [build_tables(table_prim, np.radians(0.75), settings) for _ in range(builds_n)]
     build_s = float(np.median([t.build_s for t in builds]))
     table_mb = builds[0].nbytes / 1e6
 
@@ -112,15 +141,15 @@ def main() -> dict:
     if jab_path.exists():
         others = [Primitive.load(REPO / "models" / "primitives" / f"{k}.json") for k in ("hook", "shield")]
         others = [o for o in others if o.dofs == table_prim.dofs]
-        frames, _ = realistic_stream(table_prim, FRAMES, seed=7, others=others)
+        frames, _ = realistic_stream(table_prim, frames_per_stream, seed=7, others=others)
         jab = Classifier(table_prim, n=2, cache_dir=cache)
-        wall_s, cpu_s = timed(lambda: jab.batch(frames))
+        wall_s, cpu_s = timed(lambda: jab.batch(frames), repeats)
         real["jab_n=2_us_per_frame"] = round(wall_s / len(frames) * 1e6, 4)
         real["jab_n=2_cpu_us_per_frame"] = round(cpu_s / len(frames) * 1e6, 4)
 
     result = {
         "benchmark": "recognition",
-        "frames_per_stream": FRAMES,
+        "frames_per_stream": frames_per_stream,
         "us_per_frame": grid,
         "us_per_frame_cpu": grid_cpu,
         "fast_settings": {"time_bins": 64, "cells_per_epsilon": 2, "n=2,j=12_us": round(fast_us, 4),
@@ -129,7 +158,7 @@ def main() -> dict:
         "linear_fit_us": {"model": "a + b*j + c*n*j", "a": round(float(a), 4), "b_per_dof": round(float(bj), 5),
                           "c_per_variable": round(float(bnj), 5), "max_relative_deviation": round(deviation, 3)},
         "us_per_variable": {f"n={n},j={j}": round(float(per_var[a_, b_]), 4)
-                            for a_, n in enumerate(NS) for b_, j in enumerate(JS) if (n, j) in ((1, 3), (2, 12), (8, 24))},
+                            for a_, n in enumerate(ns) for b_, j in enumerate(js) if (n, j) in ((1, 3), (2, 12), (8, 24))},
         "incremental_us_per_call": round(incremental, 3),
         "incremental_cpu_us_per_call": round(incremental_cpu, 3),
         "table_build_s": round(build_s, 3),
@@ -151,6 +180,7 @@ def main() -> dict:
             "table_build_s": build_s <= TARGETS["table_build_s"],
             "linear_in_n_j": sublinear,  # cost per variable never rises: at most linear in n·j
         },
+        "quick": args.quick,
     }
     return result
 

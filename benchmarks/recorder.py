@@ -1,19 +1,36 @@
 """Benchmark of ``ares record``: sustained messages/s into MCAP, losses, and Rerun logging rate.
 
-A real recorder process records a real Zenoh router (in this process) fed by real publishers:
-1. paced: 10,000 msg/s for a few seconds (half 132-DOF joint frames, half RecognitionResults);
-2. bursts (3, median reported): 40,000 joint frames as fast as the publisher can push them; the
-   recorder's sustained rate is messages / (time from the first publish until its stats say all
-   were written).
-Then SIGTERM; the MCAP is read back and every (topic, seq) counted: ``lost`` = sent − recorded.
-``rrd_msgs_per_s`` logs the same kind of stream through the Rerun logger into an .rrd file.
+A real recorder process records a real Zenoh router (in this process) fed by real publishers
+(congestion control BLOCK, so a loss can only be the recorder's):
+1. paced: 10,000 msg/s for ``paced_seconds`` (half 132-DOF joint frames, half RecognitionResults);
+2. ``bursts`` bursts of ``burst_messages`` joint frames each, as fast as the publisher can push them.
+Then SIGTERM; the MCAP is read back and every (topic, seq) counted.
 
-Run: ``.venv/bin/python benchmarks/recorder.py``  (last line: one JSON object)
-Targets: msgs_per_s ≥ 10,000 with lost = 0.
+Keys of the JSON object (the last line printed):
+
+* ``benchmark``: "recorder".
+* ``msgs_per_s``: the recorder's sustained rate into MCAP: median over the bursts of
+  burst_messages / (time from the burst's first publish until the recorder's own stats say all
+  were written); ``burst_msgs_per_s_trials``: each burst's rate; ``burst_publish_msgs_per_s``:
+  median rate at which this process handed a burst to Zenoh.
+* ``lost``: messages sent (paced and bursts) that are not in the MCAP file after SIGTERM, by
+  (topic, sequence number).
+* ``paced_rate_msgs_per_s``: the rate the paced phase actually sent; ``paced_messages``,
+  ``burst_messages``, ``bursts``: how much was sent.
+* ``recorder_cpu_us_per_msg``: CPU µs (all the recorder's threads) per burst message, median.
+* ``rrd_msgs_per_s``: messages/s through the Rerun logger into an .rrd in this process (joint
+  frames 1:1 with recognition results, ``rrd_messages`` of them; robot posed at ``rrd_robot_hz``;
+  ``rrd_bytes`` written) — no target, for information.
+* ``dof``, ``mcap_bytes``, ``recorder_exit_code`` (of the SIGTERM), ``load_average_1min``.
+* ``target_msgs_per_s``, ``target_lost``, ``met``: msgs_per_s ≥ 10,000 with lost = 0 and exit 0.
+* ``quick``: true for ``--quick`` (0.5 s paced, one burst of 5,000, 2,000 Rerun messages: a smoke test).
+
+Run: ``.venv/bin/python benchmarks/recorder.py [--quick]``
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import socket
@@ -41,9 +58,6 @@ from shared.messages import RecognitionResult, ServiceStats  # noqa: E402
 
 TARGET_MSGS_PER_S = 10_000
 PACED_RATE = 10_000
-PACED_SECONDS = 3.0
-BURST_MESSAGES = 40_000
-BURSTS = 3
 RNG = np.random.default_rng(8)
 
 
@@ -76,7 +90,11 @@ def wait_matching(pub: zenoh.Publisher, timeout: float = 15.0) -> None:
     raise RuntimeError("the recorder never subscribed")
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="0.5 s paced, one burst of 5,000 (smoke test)")
+    args = parser.parse_args(argv)
+    paced_seconds, burst_messages, bursts, rrd_messages = (0.5, 5_000, 1, 2_000) if args.quick else (3.0, 40_000, 3, 20_000)
     tmp = Path(tempfile.mkdtemp(prefix="ares-bench-recorder-"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router(endpoint)
@@ -103,12 +121,12 @@ def main() -> int:
 
     pos = np.zeros(132)
     sent: Counter[str] = Counter()
-    n_paced = int(PACED_RATE * PACED_SECONDS)
+    n_paced = int(PACED_RATE * paced_seconds)
     base = n_paced // 2
     # Payloads are encoded up front, so the publisher (which shares the two cores) costs little
     # and the figures are the recorder's.
     paced = [(joint_payload(i, pos), recognition_payload(i)) for i in range(base)]
-    burst = [joint_payload(i, pos) for i in range(base, base + BURST_MESSAGES)]
+    burst = [joint_payload(i, pos) for i in range(base, base + burst_messages)]
     # 1. paced at 10 kHz: a joint frame and a recognition result every 200 µs
     t0 = time.perf_counter()
     for i, (jp, rp) in enumerate(paced):
@@ -124,14 +142,14 @@ def main() -> int:
     while written["n"] < sent["paced"] and time.monotonic() < deadline:
         time.sleep(0.01)
 
-    # 2. bursts of joint frames, as fast as the publisher goes; the median of BURSTS is reported
+    # 2. bursts of joint frames, as fast as the publisher goes; the median of bursts is reported
     rates, publish_rates, cpu_us = [], [], []
     recorder_ps = psutil.Process(proc.pid)
     goal = sent["paced"]
-    for trial in range(BURSTS):
-        offset = trial * BURST_MESSAGES
-        payloads = burst if trial == 0 else [joint_payload(base + offset + k, pos) for k in range(BURST_MESSAGES)]
-        goal += BURST_MESSAGES
+    for trial in range(bursts):
+        offset = trial * burst_messages
+        payloads = burst if trial == 0 else [joint_payload(base + offset + k, pos) for k in range(burst_messages)]
+        goal += burst_messages
         cpu0 = recorder_ps.cpu_times()
         t_burst = time.perf_counter()
         for payload in payloads:
@@ -140,11 +158,11 @@ def main() -> int:
         deadline = time.monotonic() + 120
         while written["n"] < goal and time.monotonic() < deadline:
             time.sleep(0.005)
-        rates.append(BURST_MESSAGES / (time.perf_counter() - t_burst))
+        rates.append(burst_messages / (time.perf_counter() - t_burst))
         cpu1 = recorder_ps.cpu_times()
-        cpu_us.append((cpu1.user + cpu1.system - cpu0.user - cpu0.system) / BURST_MESSAGES * 1e6)
-        publish_rates.append(BURST_MESSAGES / publish_s)
-    sent["burst"] = BURSTS * BURST_MESSAGES
+        cpu_us.append((cpu1.user + cpu1.system - cpu0.user - cpu0.system) / burst_messages * 1e6)
+        publish_rates.append(burst_messages / publish_s)
+    sent["burst"] = bursts * burst_messages
 
     proc.terminate()
     code = proc.wait(60)
@@ -161,8 +179,9 @@ def main() -> int:
     lost = (n_paced // 2 + sent["burst"] - got_joint) + (n_paced // 2 - got_recog)
     msgs_per_s = float(np.median(rates))
 
-    rrd = rerun_rate(tmp)
+    rrd = rerun_rate(tmp, rrd_messages)
     result = {
+        "benchmark": "recorder",
         "msgs_per_s": round(msgs_per_s, 1),
         "lost": int(lost),
         "rrd_msgs_per_s": rrd.get("rrd_msgs_per_s"),
@@ -173,8 +192,8 @@ def main() -> int:
         "recorder_cpu_us_per_msg": round(float(np.median(cpu_us)), 1),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "burst_publish_msgs_per_s": round(float(np.median(publish_rates)), 1),
-        "burst_messages": BURST_MESSAGES,
-        "bursts": BURSTS,
+        "burst_messages": burst_messages,
+        "bursts": bursts,
         "paced_messages": sent["paced"],
         "dof": ares.DOF_COUNT,
         "mcap_bytes": mcap_path.stat().st_size,
@@ -183,16 +202,17 @@ def main() -> int:
         "target_msgs_per_s": TARGET_MSGS_PER_S,
         "target_lost": 0,
         "met": bool(msgs_per_s >= TARGET_MSGS_PER_S and lost == 0 and code == 0),
+        "quick": args.quick,
     }
     print(json.dumps(result))
     return 0
 
 
-def rerun_rate(tmp: Path) -> dict:
+def rerun_rate(tmp: Path, messages: int) -> dict:
     """Messages/s through the Rerun logger into an .rrd (no target; reported for information)."""
     from shared.recording.rerun_log import rrd_throughput
 
-    return rrd_throughput(tmp / "bench.rrd")
+    return rrd_throughput(tmp / "bench.rrd", messages)
 
 
 if __name__ == "__main__":
