@@ -65,7 +65,9 @@ def test_demo_runs_every_service_and_stops_them_cleanly(demo):
 
 def test_every_frame_is_classified_by_every_classifier(demo):
     robot = demo["robot"]
-    assert robot["frames_heard"] > 5 * 30, robot  # five movements of 0.3-0.7 s and five 0.5 s rests at 100 Hz
+    # at 100 Hz: five movements (2.4 s in all), five 0.5 s rests, four returns to the guard of
+    # >= 0.4 s: >= 650 frames (measured 812)
+    assert robot["frames_heard"] >= 600, robot
     assert robot["frames_classified"] == {p: robot["frames_heard"] for p in PRIMITIVES}, robot
     assert demo["rest"]["frames"] >= 5 * 40, demo["rest"]  # five rests of (at least) 0.5 s at 100 Hz
     m = demo["mocap"]
