@@ -18,7 +18,8 @@ The JSON line (what the end-to-end test reads):
 * ``robot``: ``frames_heard`` (joint_states frames this process heard from the first rest to the
   last movement's end) and ``frames_classified`` per classifier (distinct frames with a result);
 * ``mocap`` (or null): ``file``, ``exit_code``, ``frames_in_clip`` and ``frames_published`` (the
-  replayer's own counts), ``frames_heard`` (by this process), and per classifier
+  replayer's own counts), ``frames_heard`` and ``first_frame_heard`` (the lowest seq heard) by
+  this process, and per classifier
   ``frames_classified`` (distinct frames with a result), ``first_frame_classified`` (the lowest
   seq with a result: the frames before it never reached that classifier) and
   ``frames_recognized`` (results saying yes);
@@ -137,6 +138,10 @@ class Observations:
         with self.lock:
             return sum(1 for t in self.frames.get((source, stream), {}).values() if start <= t <= end)
 
+    def first_heard(self, source: str, stream: str) -> int | None:
+        with self.lock:
+            return min(self.frames.get((source, stream), {}), default=None)
+
 
 def target_inside(primitive: Primitive, rng: np.random.Generator) -> list[float]:
     """A target between the exemplars: a random convex mix of their adverb points."""
@@ -244,6 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "frames_in_clip": int(replayer.gauges.get("frames_in_clip", -1)) if replayer else None,
                 "frames_published": replayer.counters.get("frames_published", 0) if replayer else None,
                 "frames_heard": obs.heard_frames("mocap", "human"),
+                "first_frame_heard": obs.first_heard("mocap", "human"),
                 "frames_classified": {p: len(v) for p, v in seqs.items()},
                 "first_frame_classified": {p: min(v, default=None) for p, v in seqs.items()},
                 "frames_recognized": fired}
