@@ -37,9 +37,10 @@ MOCAP_RECOGNIZED_MAX = 0.01
 # one subscriber matches; frames sent before its direct links to the other peers are up never
 # reach those peers. Set to 0 once the bus no longer loses them (issue 11, part 5).
 START_FRAMES_LOST_MAX = 3
-# Issue 17 (a recognizer that discriminates) will make the rest at the guard and the other arm's
-# strikes rejected; today's paper model accepts both (measured: 1.0 at rest, 0.1-1.0 for the other
-# arm). The test below is xfail until then; tightening is deleting its xfail line.
+# Issue 17 (a recognizer that discriminates) will make the rest at the guard, the other arm's
+# strikes and the same arm's shared guard frames rejected; today's paper model accepts them
+# (measured: 1.0 at rest, 0.1-1.0 for the other arm). The last test is a strict xfail until then:
+# tightening is deleting its xfail line (and SAME_ARM_MAX can then drop to the bound below).
 REST_MAX = 0.05
 OTHER_ARM_MAX = 0.2
 SAME_ARM_MAX_DISCRIMINATING = 0.2
