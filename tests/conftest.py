@@ -33,7 +33,7 @@ def mocap_path(relative: str = "") -> Path:
     root = mocap_dir()
     path = root / relative
     if not path.exists():
-        missing = f"{root} does not exist (this test reads {relative or 'it'})" if not root.is_dir() else \
+        missing = f"{root} does not exist (this test reads {relative or 'the folder'})" if not root.is_dir() else \
             f"{path} does not exist"
         pytest.fail(f"mocap data missing: {missing}; the databases are expected in ../shared/mocap beside the "
                     f"repository, or wherever {MOCAP_DIR_ENV} points", pytrace=False)

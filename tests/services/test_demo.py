@@ -105,7 +105,7 @@ def test_the_human_punch_is_none_of_the_robots_strikes(demo):
     assert all(m["frames_recognized"][p] <= MOCAP_RECOGNIZED_MAX * m["frames_classified"][p] for p in PRIMITIVES), m
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17: the paper model accepts the guard, the other arm's strikes and the guard frames of the same arm's")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="issue 17: the paper model accepts the guard, the other arm's strikes and the guard frames of the same arm's")
 def test_rests_and_the_other_arms_strikes_are_rejected(demo):
     rest = demo["rest"]
     other = {(m["primitive"], p): m["recognized_fraction"][p] for m in demo["movements"] for p in PRIMITIVES
