@@ -18,6 +18,14 @@ REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # A temp root per checkout (unless --basetemp is given): runs of other checkouts by the same
+    # user must not clean up this one's folders, and a failed run's files stay under .cache/pytest
+    # until the next run.
+    if config.option.basetemp is None:
+        config.option.basetemp = str(REPO / ".cache" / "pytest")
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
