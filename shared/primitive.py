@@ -28,6 +28,10 @@ from shared.interpolation import AdverbInterpolator
 from shared.jsonmodel import load_json_model, parse_json_model
 
 NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+#: Two primitive files describe the same movements when their joint angles agree within this
+#: on a dense time grid (see Primitive.differences); their RBF coefficients need not agree.
+TRAJECTORY_TOL_RAD = 1e-6
+DENSE_SAMPLES = 401
 #: Where the committed primitive files live; commands take a name from here or any path.
 PRIMITIVES_DIR = Path(__file__).resolve().parents[1] / "models" / "primitives"
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -145,9 +149,91 @@ class Primitive(_Strict):
 
     @cached_property
     def content_hash(self) -> str:
-        """SHA-256 of the canonical JSON: the cache key of anything derived from this model."""
+        """SHA-256 of the canonical JSON: the cache key of anything derived from this model.
+
+        A cache key only, not an identity of the movement: the coefficients of the
+        ill-conditioned fit (eqs. 1–6) carry rounding noise, so the same movement fitted on
+        another CPU hashes differently (and rebuilds its caches). Compare movements with
+        :meth:`differences`.
+        """
         canonical = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()
+
+    def differences(self, other: Primitive, tol_rad: float = TRAJECTORY_TOL_RAD,
+                    samples: int = DENSE_SAMPLES) -> list[str]:
+        """What makes ``other`` a different primitive from this one (empty: the same movements).
+
+        Everything but the numbers of the fit must be equal exactly (names, DOFs, adverbs and
+        their ranges, exemplar adverbs, durations, sources, precondition posture and DOFs);
+        precondition angles and tolerance within ``tol_rad``; and the joint angles within
+        ``tol_rad`` on ``samples`` normalized times, for every exemplar and at the interpolated
+        adverb points of :meth:`probe_points` (durations there within 1e-9 s). Coefficients are
+        not compared: the fit is ill-conditioned (κ ≈ 8e9), so the same trajectory has many
+        coefficient vectors, and another CPU's BLAS picks another one.
+        """
+        found: list[str] = []
+        mine, theirs = self._metadata(), other._metadata()
+        for key in sorted(set(mine) | set(theirs)):
+            if mine.get(key) != theirs.get(key):
+                found.append(f"{key}: {mine.get(key)!r} != {theirs.get(key)!r}")
+        shape = ("dofs", "rbf_count", "exemplars.length")
+        if any(mine.get(k) != theirs.get(k) for k in shape):
+            return found  # trajectories of different shapes cannot be compared
+        angles = {f"joints.{dof}": (v, other.precondition.joints[dof]) for dof, v in self.precondition.joints.items()}
+        angles["tolerance_rad"] = (self.precondition.tolerance_rad, other.precondition.tolerance_rad)
+        for name, (a, b) in angles.items():
+            if not abs(a - b) <= tol_rad:
+                found.append(f"precondition.{name}: {a!r} != {b!r} (|Δ| = {abs(a - b):.2e} rad > {tol_rad:g})")
+        t = np.linspace(0.0, 1.0, samples)
+        for i in range(len(self.exemplars)):
+            found += self._trajectory_gap(f"exemplars.{i}", self.exemplar_trajectory(i, t),
+                                          other.exemplar_trajectory(i, t), t, tol_rad)
+        for point in self.probe_points():
+            where = f"interpolated at {np.round(point, 6).tolist()}"
+            (c1, d1), (c2, d2) = self.variation(point), other.variation(point)
+            found += self._trajectory_gap(where, rbf.evaluate(c1, t), rbf.evaluate(c2, t), t, tol_rad)
+            if not abs(d1 - d2) <= 1e-9:
+                found.append(f"{where}: duration {d1!r} s != {d2!r} s")
+        return found
+
+    def probe_points(self) -> np.ndarray:
+        """Adverb points (1 + 2^S, S) inside the exemplars' span: its centre and the 2^S points at
+        a quarter and three quarters of each axis (they coincide along a degenerate axis)."""
+        lo, hi = self.interpolator.lower, self.interpolator.upper
+        corners = np.array(np.meshgrid(*[[0.25, 0.75]] * len(lo), indexing="ij")).reshape(len(lo), -1).T
+        fractions = np.vstack([np.full(len(lo), 0.5), corners])
+        return lo + fractions * (hi - lo)
+
+    def _metadata(self) -> dict[str, object]:
+        """Every field as a flat dict, without the fit's coefficients and the precondition angles."""
+        data = self.model_dump(mode="json")
+        for ex in data["exemplars"]:
+            ex.pop("coefficients")
+        data["precondition"]["joints"] = sorted(data["precondition"]["joints"])  # the names only
+        data["precondition"].pop("tolerance_rad")  # an angle: compared within tol_rad
+        flat: dict[str, object] = {}
+
+        def walk(prefix: str, value: object) -> None:
+            if isinstance(value, dict):
+                for k, v in value.items():
+                    walk(f"{prefix}.{k}" if prefix else k, v)
+            elif isinstance(value, list) and value and isinstance(value[0], dict):
+                flat[f"{prefix}.length"] = len(value)
+                for i, v in enumerate(value):
+                    walk(f"{prefix}.{i}", v)
+            else:
+                flat[prefix] = value
+
+        walk("", data)
+        return flat
+
+    def _trajectory_gap(self, where: str, a: np.ndarray, b: np.ndarray, t: np.ndarray, tol_rad: float) -> list[str]:
+        delta = np.abs(a - b)
+        worst = np.unravel_index(int(np.argmax(delta)), delta.shape)
+        if np.all(delta <= tol_rad):
+            return []
+        return [f"{where}: joint angles differ by up to {delta[worst]:.2e} rad > {tol_rad:g} "
+                f"({self.dofs[worst[1]]} at t = {t[worst[0]]:.4f})"]
 
     # ---------------------------------------------------------------------------------- math
     @property

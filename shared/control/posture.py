@@ -59,6 +59,18 @@ class Posture(BaseModel):
     def to_json(self) -> str:
         return self.model_dump_json(indent=1) + "\n"
 
+    def differences(self, other: Posture, tol_rad: float = 1e-6) -> list[str]:
+        """What makes ``other`` a different posture (empty: the same): angles within ``tol_rad``,
+        everything else (names, DOFs, tolerance, source) exactly."""
+        mine, theirs = self.model_dump(), other.model_dump()
+        a, b = mine.pop("joints"), theirs.pop("joints")
+        found = [f"{k}: {mine[k]!r} != {theirs[k]!r}" for k in mine if mine[k] != theirs[k]]
+        if set(a) != set(b):
+            found.append(f"joints: DOFs {sorted(set(a) ^ set(b))} are in only one of the two")
+        found += [f"joints.{k}: {a[k]!r} != {b[k]!r} (|Δ| = {abs(a[k] - b[k]):.2e} rad > {tol_rad:g})"
+                  for k in a if k in b and not abs(a[k] - b[k]) <= tol_rad]
+        return found
+
     def vector(self, dof_names: Sequence[str]) -> np.ndarray:
         """The posture as a full joint vector in ``dof_names`` order (unlisted DOFs 0)."""
         index = {n: i for i, n in enumerate(dof_names)}

@@ -109,3 +109,62 @@ def test_resolve_primitive_by_name_or_path(tmp_path):
         resolve_primitive("kick")
     with pytest.raises(PrimitiveFileError, match="no such primitive file"):
         resolve_primitive(str(tmp_path / "missing.json"))
+
+
+def _edited(prim: Primitive, edit) -> Primitive:
+    return Primitive.from_json(_mutated(prim, edit))
+
+
+def test_differences_compare_trajectories_not_coefficients(prim):
+    """The weakest direction of the basis (what another CPU's BLAS moves) changes coefficients
+    and the content hash but not the movement; a 2e-6 rad shift of one DOF (rows of the basis
+    sum to 1) is a different movement."""
+    assert prim.differences(prim) == []
+    weakest = np.linalg.svd(rbf.basis_matrix(np.linspace(0, 1, 401), 25))[2][-1]
+
+    def move(d):
+        for ex in d["exemplars"]:
+            ex["coefficients"] = (np.array(ex["coefficients"]) + 0.3 * weakest).tolist()
+
+    moved = _edited(prim, move)
+    assert np.abs(moved.coefficient_array - prim.coefficient_array).max() > 0.03
+    assert moved.content_hash != prim.content_hash  # a cache key, not the identity of the movement
+    assert prim.differences(moved) == []
+
+    def shift(d):
+        d["exemplars"][2]["coefficients"][1] = [c + 2e-6 for c in d["exemplars"][2]["coefficients"][1]]
+
+    found = prim.differences(_edited(prim, shift))
+    assert found[0].startswith("exemplars.2: joint angles differ by up to 2.00e-06 rad > 1e-06 (r_shoulder_z")
+    assert any(f.startswith("interpolated at [") for f in found)  # the blend moves too
+    assert prim.differences(_edited(prim, shift), tol_rad=3e-6) == []
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (lambda d: d["exemplars"][1].__setitem__("duration_s", 0.501), "exemplars.1.duration_s: 0.5 != 0.501"),
+        (lambda d: d["exemplars"][3]["adverbs"].__setitem__(1, 0.999999), "exemplars.3.adverbs: [1.0, 1.0] != [1.0, 0.999999]"),
+        (lambda d: d["exemplars"][0].__setitem__("source", "elsewhere"), "exemplars.0.source: 'synthetic' != 'elsewhere'"),
+        (lambda d: d["adverbs"][0].__setitem__("unit", "m"), "adverbs.0.unit: '' != 'm'"),
+        (lambda d: d["precondition"].__setitem__("tolerance_rad", 0.05 + 2e-6), "precondition.tolerance_rad: 0.05"),
+        (lambda d: d["precondition"]["joints"].__setitem__("r_elbow_y", -1.5), "precondition.joints: [] != ['r_elbow_y']"),
+        (lambda d: d.__setitem__("dofs", ["r_shoulder_y", "r_shoulder_z", "r_elbow_z"]), "dofs: "),
+    ],
+)
+def test_differences_compare_everything_else_exactly(prim, edit, expected):
+    found = prim.differences(_edited(prim, edit))
+    assert any(f.startswith(expected) for f in found), found
+
+
+def test_differences_compare_precondition_angles_within_the_tolerance(prim):
+    with_joint = _edited(prim, lambda d: d["precondition"]["joints"].__setitem__("r_elbow_y", -1.5))
+    assert with_joint.differences(_edited(with_joint, lambda d: d["precondition"]["joints"].__setitem__("r_elbow_y", -1.5 + 5e-7))) == []
+    found = with_joint.differences(_edited(with_joint, lambda d: d["precondition"]["joints"].__setitem__("r_elbow_y", -1.5 + 5e-6)))
+    assert found == ["precondition.joints.r_elbow_y: -1.5 != -1.499995 (|Δ| = 5.00e-06 rad > 1e-06)"]
+
+
+def test_probe_points_lie_inside_the_exemplar_span(prim):
+    points = prim.probe_points()
+    assert points.shape == (5, 2)  # the centre and the 2² quarter points
+    assert np.allclose(points[0], [0.5, 0.5]) and {tuple(p) for p in points[1:]} == {(0.25, 0.25), (0.25, 0.75), (0.75, 0.25), (0.75, 0.75)}
