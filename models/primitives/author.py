@@ -6,13 +6,19 @@ the shoulders; each exemplar is a minimum-jerk (bell-shaped speed) joint-space p
 guard through an optional *via* keyframe (a quadratic Bézier through it at mid-path) to the
 *strike* keyframe; the path is sampled, time-normalized and encoded with 25 RBFs
 (``shared.rbf``), and saved as a ``shared.primitive.Primitive`` file. The script prints each
-exemplar's RBF fit error and the effector error at its end. It is deterministic (no randomness);
-``--check`` regenerates in memory and exits 1 if a committed file differs.
+exemplar's RBF fit error and the effector error at its end. It is deterministic (no randomness)
+and gives the same movements on any CPU: every IK solve must converge (AuthoringError names the
+technique and target if one hits its cap), IK arithmetic does not go through BLAS, and every
+threshold decision goes through ``shared.decisions``. ``--check`` regenerates in memory and
+exits 1 if a committed file is a different movement (``Primitive.differences``: trajectories
+within 1e-6 rad on a dense grid, durations, adverbs and metadata exactly); the coefficients
+themselves differ in their noise between CPUs and are not compared.
 
 Lead hand (orthodox stance): the LEFT arm throws the jab and the hook and raises the shield;
 the RIGHT (rear) arm throws the uppercut and the elbow.
 
-Run: ``.venv/bin/python models/primitives/author.py`` (``--check`` to verify the committed files)
+Run: ``.venv/bin/python models/primitives/author.py`` (``--check`` to verify the committed files,
+``--only jab`` for the guard and one primitive)
 """
 
 from __future__ import annotations
@@ -31,9 +37,10 @@ if str(REPO) not in sys.path:  # run as a plain script from anywhere
     sys.path.insert(0, str(REPO))
 
 from shared import ares, rbf  # noqa: E402
-from shared.control.ik import ClearanceResiduals, Task, solve_ik  # noqa: E402
+from shared.control.ik import ClearanceResiduals, IKResult, Task, solve_ik  # noqa: E402
 from shared.control.posture import Posture  # noqa: E402
 from shared.control.profiles import min_jerk  # noqa: E402
+from shared.decisions import UnstableDecisionError, at_least, stable_round, unique_argmin  # noqa: E402
 from shared.primitive import Adverb, Exemplar, Precondition, Primitive  # noqa: E402
 
 K = rbf.DEFAULT_RBF_COUNT
@@ -46,6 +53,25 @@ ARM_DOFS = ("clavicle_x", "clavicle_z", "shoulder_x", "shoulder_y", "shoulder_z"
 FINGER_CURL = 1.4  # rad: a closed fist (left fingers x-, right x+; see models/robots/generate_ares.py)
 CLEARANCE_M = 0.02  # keyframes keep the arms this far from the body and from each other
 ARM_PARTS = ("shoulder", "elbow", "wrist", "fingers")
+# Every authoring IK solve must converge (stop on relative progress), never end at its cap: a
+# capped solve depends on where its iterations happened to be (issue 11). Measured: ≤ 892
+# linearizations for a keyframe (72 of them), 20 for the guard, 202 for the one path repair.
+IK_ITERATIONS = 3000
+REPAIR_WINDOW = (0.15, 0.85)  # repairs only where min-jerk progress s is inside this window
+
+
+class AuthoringError(RuntimeError):
+    """An authoring step that cannot give a reproducible result (names the technique and target)."""
+
+
+def solve(what: str, robot, q0: np.ndarray, index: np.ndarray, tasks, **options) -> IKResult:
+    """solve_ik with the authoring settings (no reach tolerance: stop on relative progress);
+    raises AuthoringError if it hits its cap without converging."""
+    result = solve_ik(robot, q0, index, tasks, limits=robot.limits, iterations=IK_ITERATIONS, tol_m=None, **options)
+    if not result.converged:
+        raise AuthoringError(f"{what}: IK did not converge in {result.iterations} iterations "
+                             f"(objective {result.objective:.3e}, effector error {100 * result.error_m:.2f} cm)")
+    return result
 
 
 def side_dofs(side: str) -> list[str]:
@@ -131,9 +157,7 @@ def solve_guard(robot, clearance=None) -> np.ndarray:
         q[robot.dof_index(f"{side}_shoulder_x")] = -sign * 1.0
     index = dof_index(robot, side_dofs("l") + side_dofs("r"))
     tasks = [Task(site, np.array(p), 1.0 if "fist" in site else 0.3) for site, p in GUARD_GOALS.items()]
-    result = solve_ik(robot, q, index, tasks, q_ref=q, regularization=1e-3, limits=robot.limits, iterations=300,
-                      extra=clearance)
-    return result.q
+    return solve("guard", robot, q, index, tasks, q_ref=q, regularization=1e-3, extra=clearance).q
 
 
 def grid(tech: Technique) -> list[np.ndarray]:
@@ -147,7 +171,7 @@ def _offset(tech: Technique, offset) -> np.ndarray:
 
 
 def keyframe(robot, tech: Technique, guard: np.ndarray, index: np.ndarray, effector_goal: np.ndarray,
-             extra_tasks, straight: bool, clearance=None) -> tuple[np.ndarray, float]:
+             extra_tasks, straight: bool, clearance=None, what: str = "keyframe") -> tuple[np.ndarray, float]:
     tasks = [Task(tech.effector, effector_goal, 1.0)]
     for site, off, weight, axes in extra_tasks:
         tasks.append(Task(site, effector_goal + _offset(tech, off), weight, tuple(axes)))
@@ -157,8 +181,8 @@ def keyframe(robot, tech: Technique, guard: np.ndarray, index: np.ndarray, effec
         k = list(index).index(robot.dof_index(f"{tech.side}_elbow_z"))
         ref[index[k]] = 0.0
         weights[k] = 30.0
-    result = solve_ik(robot, guard, index, tasks, q_ref=ref, ref_weights=weights, regularization=2e-5,
-                      limits=robot.limits, iterations=300, tol_m=1e-6, extra=clearance)
+    result = solve(what, robot, guard, index, tasks, q_ref=ref, ref_weights=weights, regularization=2e-5,
+                   extra=clearance)
     return result.q, result.error_m
 
 
@@ -172,28 +196,36 @@ def path(q0: np.ndarray, q1: np.ndarray, q_via: np.ndarray | None, tau: np.ndarr
 
 
 def repair_path(robot, clearance: ClearanceResiduals, tech: Technique, index: np.ndarray, full: np.ndarray,
-                tau: np.ndarray, rounds: int = 6) -> np.ndarray:
+                tau: np.ndarray, rounds: int = 6, what: str = "path") -> np.ndarray:
     """Push a path out of the body where it grazes it, smoothly, keeping both ends.
 
     At the sample of deepest penetration, IK (clearance term + the effector held where it is)
     finds a clear posture; the difference is added along the whole path with a bump
     b(s) ∝ s^A (1 − s)^C, s = min_jerk(τ), A, C ≥ 2, which is 0 with zero slope at both ends and
     peaks (at 1) at the repaired sample, so the path stays smooth and bell-timed.
+
+    Each decision (is the path clear, which sample is deepest, is it inside the repair window)
+    goes through shared.decisions, so rounding cannot flip it silently between machines.
     """
     s = min_jerk(tau)
-    for _ in range(rounds):
+    for round_ in range(rounds):
         gaps = np.array([min((c[2] for c in clearance.contacts(q)), default=clearance.margin) for q in full])
-        k = int(np.argmin(gaps))
-        if gaps[k] >= 0.0 or not 0.15 <= s[k] <= 0.85:
-            break  # clear, or grazing near an end keyframe (a bump there would distort the whole path)
+        at = f"{what}, repair round {round_ + 1}"
+        if at_least(gaps.min(), 0.0, f"{at}: deepest clearance (m)"):
+            break  # clear
+        k = unique_argmin(gaps, f"{at}: clearance along the path (m)")
+        lo_s, hi_s = REPAIR_WINDOW
+        if not (at_least(s[k], lo_s, f"{at}: progress s of the deepest sample")
+                and at_least(hi_s, s[k], f"{at}: progress s of the deepest sample")):
+            break  # grazing near an end keyframe (a bump there would distort the whole path)
         q_w = full[k]
         hold = Task(tech.effector, robot.site_position(tech.effector, q_w), 0.1)
-        fixed = solve_ik(robot, q_w, index, [hold], q_ref=q_w, regularization=1e-4, limits=robot.limits,
-                         iterations=40, extra=clearance).q
+        fixed = solve(f"{at} at s={s[k]:.3f}", robot, q_w, index, [hold], q_ref=q_w, regularization=1e-4,
+                      extra=clearance).q
         # s^A (1 − s)^C peaks at s = A / (A + C): put the peak (1) at s_k, A, C ≥ 2 for zero end slopes
         near = min(s[k], 1 - s[k])
         a, c = 2 * s[k] / near, 2 * (1 - s[k]) / near
-        bump = (s / s[k]) ** a * ((1 - s) / (1 - s[k])) ** c
+        bump = _bump(s, float(s[k]), float(a), float(c))
         step = (fixed - q_w)[None, :] * bump[:, None]
         # scale the whole step (not clip samples: that would put kinks in the path) to stay in limits
         lo, hi = robot.limits[:, 0], robot.limits[:, 1]
@@ -203,6 +235,12 @@ def repair_path(robot, clearance: ClearanceResiduals, tech: Technique, index: np
             break
         full = full + alpha * step
     return full
+
+
+def _bump(s: np.ndarray, peak: float, a: float, c: float) -> np.ndarray:
+    """(s / peak)^a ((1 − s) / (1 − peak))^c, by math.pow per sample: numpy's power ufunc has an
+    AVX-512 (SVML) variant that rounds differently, and the bump feeds the next repair's IK."""
+    return np.array([math.pow(x / peak, a) * math.pow((1.0 - x) / (1.0 - peak), c) for x in s.tolist()])
 
 
 def min_clearance(clearance: ClearanceResiduals, full: np.ndarray) -> float:
@@ -217,23 +255,40 @@ def effector_path_length(robot, site: str, full: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------------------ authoring
+def technique_dofs(tech: Technique) -> list[str]:
+    return side_dofs(tech.side) + list(SPINE_TWIST)
+
+
+def exemplar_path(robot, tech: Technique, guard: np.ndarray, target: np.ndarray,
+                  clearance=None) -> tuple[np.ndarray, float]:
+    """The sampled path (SAMPLES, 132) of one exemplar, at tau = linspace(0, 1, SAMPLES), and the
+    strike keyframe's effector error (m)."""
+    index = dof_index(robot, technique_dofs(tech))
+    tau = np.linspace(0.0, 1.0, SAMPLES)
+    where = f"{tech.name} target {np.round(target, 3).tolist()}"
+    q_end, err_end = keyframe(robot, tech, guard, index, target, tech.strike_tasks, tech.straight_arm, clearance,
+                              what=f"{where}: strike keyframe")
+    q_via = None
+    if tech.via_offset is not None:
+        q_via, _ = keyframe(robot, tech, guard, index, target + _offset(tech, tech.via_offset),
+                            tech.via_tasks, False, clearance, what=f"{where}: via keyframe")
+    full = path(guard, q_end, q_via, tau)
+    if clearance is not None:
+        full = repair_path(robot, clearance, tech, index, full, tau, what=where)
+    return full, err_end
+
+
 def author_primitive(robot, tech: Technique, guard: np.ndarray, log=print, clearance=None) -> Primitive:
-    names = side_dofs(tech.side) + list(SPINE_TWIST)
+    names = technique_dofs(tech)
     index = dof_index(robot, names)
     tau = np.linspace(0.0, 1.0, SAMPLES)
     exemplars = []
     for target in grid(tech):
-        q_end, err_end = keyframe(robot, tech, guard, index, target, tech.strike_tasks, tech.straight_arm, clearance)
-        q_via = None
-        if tech.via_offset is not None:
-            q_via, _ = keyframe(robot, tech, guard, index, target + _offset(tech, tech.via_offset),
-                                tech.via_tasks, False, clearance)
-        full = path(guard, q_end, q_via, tau)
-        if clearance is not None:
-            full = repair_path(robot, clearance, tech, index, full, tau)
+        where = f"{tech.name} target {np.round(target, 3).tolist()}"
+        full, err_end = exemplar_path(robot, tech, guard, target, clearance)
         # Duration from the distance the effector travels: 0.3 s for a short jab, up to 0.8 s.
         length = effector_path_length(robot, tech.effector, full)
-        duration = round(float(np.clip(0.22 + 0.55 * length, 0.3, 0.8)), 3)
+        duration = stable_round(float(np.clip(0.22 + 0.55 * length, 0.3, 0.8)), 3, f"{where}: duration (s)")
         angles = full[:, index]
         coeffs = rbf.fit_coefficients(tau, angles, K)
         fit = rbf.evaluate(coeffs, tau) - angles
@@ -288,14 +343,39 @@ def build(log=print, only: tuple[str, ...] | None = None) -> dict[str, str]:
     return files
 
 
+def differences(name: str, new_text: str, committed: Path) -> list[str]:
+    """Why a committed file is not what this script makes (empty: it is), in what matters:
+    dense trajectories within 1e-6 rad, everything else exactly (Primitive.differences)."""
+    if not committed.exists():
+        return [f"{committed} does not exist"]
+    if name == "guard.json":
+        return Posture.model_validate_json(new_text).differences(Posture.load(committed))
+    return Primitive.from_json(new_text, origin=name).differences(Primitive.load(committed))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--check", action="store_true", help="exit 1 if a committed file differs from what this script makes")
+    parser.add_argument("--check", action="store_true",
+                        help="exit 1 if a committed file is not what this script makes (trajectories within 1e-6 rad, "
+                             "durations, adverbs and metadata exactly)")
+    parser.add_argument("--only", nargs="+", choices=[t.name for t in TECHNIQUES], default=None,
+                        help="only these primitives (and the guard)")
     parser.add_argument("--output", type=Path, default=HERE)
     args = parser.parse_args(argv)
-    files = build()
+    try:
+        files = build(only=None if args.only is None else tuple(args.only))
+    except (AuthoringError, UnstableDecisionError) as exc:
+        print(f"author.py: {exc}", file=sys.stderr)
+        return 2
     if args.check:
-        stale = [n for n, text in files.items() if not (args.output / n).exists() or (args.output / n).read_text() != text]
+        stale = {name: differences(name, text, args.output / name) for name, text in files.items()}
+        stale = {name: found for name, found in stale.items() if found}
+        for name, found in stale.items():
+            print(f"{args.output / name} differs from what models/primitives/author.py makes:", file=sys.stderr)
+            for line in found[:10]:
+                print(f"  {line}", file=sys.stderr)
+            if len(found) > 10:
+                print(f"  ... and {len(found) - 10} more", file=sys.stderr)
         if stale:
             print(f"stale: {', '.join(stale)}: run models/primitives/author.py", file=sys.stderr)
             return 1

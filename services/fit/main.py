@@ -21,6 +21,7 @@ import numpy as np
 
 from shared import rbf
 from shared.ares import DOF_NAMES
+from shared.decisions import UnstableDecisionError
 from shared.mocap import MocapFormatError, mocap_dir
 from shared.mocap.retarget import Retargeter
 from shared.mocap.segments import SegmentFile, SegmentFileError, cut_segment, fit_primitive
@@ -41,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         spec = SegmentFile.load(args.segments)
         rt = Retargeter()
         primitive = fit_primitive(spec, args.mocap, rt)
-    except (SegmentFileError, MocapFormatError, SkeletonMapError, FileNotFoundError) as exc:
+    except (SegmentFileError, MocapFormatError, SkeletonMapError, UnstableDecisionError, FileNotFoundError) as exc:
         print(f"ares fit: {exc}", file=sys.stderr)
         return 2
     out = args.output or args.segments.with_name(f"{spec.name}.primitive.json")

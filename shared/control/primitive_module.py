@@ -43,7 +43,11 @@ class PlanSettings:
     min_duration_s: float = 0.1
     max_duration_s: float = 5.0
     adverb_iterations: int = 3
-    refine_iterations: int = 5
+    # Linearizations (Jacobians) of the refinement IK; a rejected trial step costs one FK only.
+    # 8, not the 5 of the old IK that took every step: the improving-steps-only IK needs a few
+    # more near a straight arm, then matches it (82 targets: worst 1.15 cm either way) at a
+    # third of its time per solve, because it stops at refine_tol_m (see docs).
+    refine_iterations: int = 8
     refine_tol_m: float = 0.005
     max_residual_m: float = 0.05  # worse than this after refinement: the target is unreachable
     lookahead_s: float = 0.0

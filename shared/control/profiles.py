@@ -13,7 +13,9 @@ import numpy as np
 def min_jerk(tau: np.ndarray | float) -> np.ndarray | float:
     """Position of the minimum-jerk profile at normalized time τ (clipped to [0, 1])."""
     t = np.clip(tau, 0.0, 1.0)
-    return t**3 * (10.0 + t * (-15.0 + 6.0 * t))
+    # products, not t**3: numpy's power ufunc has an AVX-512 variant that rounds differently, and
+    # authored paths (models/primitives/author.py) must come out the same on every CPU
+    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
 
 
 def min_jerk_rate(tau: np.ndarray | float) -> np.ndarray | float:

@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared import ares, rbf
+from shared.decisions import stable_round
 from shared.mocap import read_motion
 from shared.mocap.retarget import Retargeter
 from shared.mocap.skeletons import resolve_map
@@ -28,6 +29,10 @@ from shared.jsonmodel import load_json_model
 from shared.primitive import NAME_PATTERN, Adverb, Exemplar, Precondition, Primitive
 
 EFFECTOR_ADVERBS = ("target_x", "target_y", "target_z")
+# Effector end positions differ between CPUs by ~1e-15 m (the retargeter's numpy arithmetic);
+# rounding them to the µm is robust to 1e-12 m, and raises for one value in 5e5 (with the
+# default 1e-9 margin it would be one in 500: a few percent of segment files).
+ADVERB_ROUNDING_MARGIN_M = 1e-12
 
 
 class SegmentFileError(ValueError):
@@ -123,13 +128,16 @@ def fit_primitive(spec: SegmentFile, root: str | Path, rt: Retargeter | None = N
     exemplars, starts = [], []
     for i, seg in enumerate(spec.segments):
         q, times, duration, source = cut_segment(seg, spec, root, rt, where=f"segments.{i}")
+        where = f"segments.{i} ({source})"
         if seg.adverbs is not None:
             adverbs = list(seg.adverbs)
-        else:
-            adverbs = [float(round(v, 6)) for v in rt.robot.site_position(spec.effector, q[-1])]
+        else:  # rounded to the µm; a value on a rounding boundary raises (give the adverbs explicitly)
+            adverbs = [stable_round(v, 6, f"{where}: {name} of {spec.effector} (m); give the segment's adverbs "
+                                         f"explicitly", margin=ADVERB_ROUNDING_MARGIN_M)
+                       for name, v in zip(spec.adverb_names, rt.robot.site_position(spec.effector, q[-1]))]
         t = rbf.normalize_time(times)
         coeffs = rbf.fit_coefficients(t, q[:, cols], spec.rbf_count)
-        exemplars.append(Exemplar(adverbs=adverbs, duration_s=round(duration, 6),
+        exemplars.append(Exemplar(adverbs=adverbs, duration_s=stable_round(duration, 6, f"{where}: duration (s)"),
                                   coefficients=np.round(coeffs, 9).tolist(), source=source))
         starts.append(q[0, cols])
     points = np.array([e.adverbs for e in exemplars])
@@ -139,8 +147,10 @@ def fit_primitive(spec: SegmentFile, root: str | Path, rt: Retargeter | None = N
     starts = np.array(starts)
     mean = starts.mean(axis=0)
     tolerance = float(np.abs(starts - mean).max()) + 0.05
-    precondition = Precondition(posture=spec.posture, joints={d: round(float(v), 6) for d, v in zip(spec.dofs, mean)},
-                                tolerance_rad=round(tolerance, 6))
+    # Angles, kept unrounded: Primitive.differences compares them within 1e-6 rad, so nothing
+    # here is a rounding decision that another CPU could take the other way.
+    precondition = Precondition(posture=spec.posture, joints={d: float(v) for d, v in zip(spec.dofs, mean)},
+                                tolerance_rad=tolerance)
     return Primitive(name=spec.name, description=spec.description or f"fitted from mocap segments ({len(exemplars)})",
                      dofs=list(spec.dofs), rbf_count=spec.rbf_count, effector=spec.effector, adverbs=adverbs,
                      exemplars=exemplars, precondition=precondition)

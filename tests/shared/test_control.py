@@ -4,6 +4,7 @@ arbitration, director validation, and the composed controller ticked on a sim cl
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -53,31 +54,76 @@ def make_controller(robot, guard, primitives, max_queue=4, lookahead_s=0.0) -> C
 
 
 # ----------------------------------------------------------------------------- primitive files
-def test_primitive_files_are_what_the_script_makes(robot):
-    """Regenerate in memory (the guard and the jab, to keep the suite fast; ``author.py --check``
-    does all five): they match the committed files (numbers to 1e-7 rad)."""
+def _author():
     sys.path.insert(0, str(PRIMS))
     try:
         import author
     finally:
         sys.path.remove(str(PRIMS))
-    lines: list[str] = []
-    files = author.build(log=lines.append, only=("jab",))
-    assert set(files) == {"guard.json", "jab.json"}
-    assert sum("RBF fit MSE" in line for line in lines) == 9  # each exemplar's fit error is printed
-    for name, text in files.items():
-        new, old = json.loads(text), json.loads((PRIMS / name).read_text())
-        assert _close(new, old), f"{name} differs from what models/primitives/author.py generates"
+    return author
 
 
-def _close(a, b, tol=1e-7) -> bool:
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)
-    if isinstance(a, list):
-        return isinstance(b, list) and len(a) == len(b) and all(_close(x, y, tol) for x, y in zip(a, b))
-    if isinstance(a, float) or isinstance(b, float):
-        return abs(a - b) <= tol
-    return a == b
+def _copy_committed(tmp_path: Path, edit_jab=None) -> Path:
+    """guard.json and jab.json copied into tmp_path, jab's JSON passed through ``edit_jab``."""
+    (tmp_path / "guard.json").write_text((PRIMS / "guard.json").read_text())
+    data = json.loads((PRIMS / "jab.json").read_text())
+    if edit_jab is not None:
+        edit_jab(data)
+    (tmp_path / "jab.json").write_text(json.dumps(data, indent=1))
+    return tmp_path
+
+
+@pytest.mark.regenerates
+def test_author_check_passes_on_the_committed_files_even_with_other_coefficients(tmp_path, capsys):
+    """``author.py --check`` regenerates (the guard and the jab, to keep the suite fast; CI's
+    ``author.py --check`` does all five) and compares dense trajectories, not coefficients: the
+    committed jab with every coefficient row moved along the basis's weakest direction (by up to
+    0.034, the kind of change another CPU's BLAS makes; the angles move by < 3e-11 rad) passes."""
+    t = np.linspace(0.0, 1.0, 401)
+    weakest = np.linalg.svd(rbf.basis_matrix(t, 25))[2][-1]  # unit vector, max |X v| ≈ 9e-11
+
+    def move_coefficients(data):
+        for ex in data["exemplars"]:
+            ex["coefficients"] = (np.array(ex["coefficients"]) + 0.3 * weakest).tolist()
+
+    out = _copy_committed(tmp_path, move_coefficients)
+    assert Primitive.load(out / "jab.json").content_hash != Primitive.load(PRIMS / "jab.json").content_hash
+    assert _author().main(["--check", "--only", "jab", "--output", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("RBF fit MSE") == 9  # each exemplar's fit error is printed
+    assert "primitive files are up to date" in printed
+
+
+@pytest.mark.regenerates
+def test_author_check_fails_on_a_perturbed_file(tmp_path, capsys):
+    """A 2e-6 rad shift of one DOF in one exemplar (twice the tolerance), a duration changed by
+    1 ms and a guard angle moved by 1e-5 rad: ``--check`` exits 1 and names each of them."""
+    elbow = json.loads((PRIMS / "jab.json").read_text())["dofs"].index("l_elbow_z")
+
+    def perturb(data):
+        row = data["exemplars"][4]["coefficients"][elbow]
+        data["exemplars"][4]["coefficients"][elbow] = [c + 2e-6 for c in row]  # rows of X sum to 1
+        data["exemplars"][7]["duration_s"] += 0.001
+
+    out = _copy_committed(tmp_path, perturb)
+    guard = json.loads((out / "guard.json").read_text())
+    guard["joints"]["l_shoulder_x"] += 1e-5
+    (out / "guard.json").write_text(json.dumps(guard))
+    assert _author().main(["--check", "--only", "jab", "--output", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "exemplars.4: joint angles differ by up to 2.00e-06 rad > 1e-06 (l_elbow_z" in err
+    assert "exemplars.7.duration_s" in err
+    assert "joints.l_shoulder_x" in err and "stale: guard.json, jab.json" in err
+
+
+def test_author_fails_loudly_when_a_keyframe_solve_hits_its_cap(robot, guard, monkeypatch):
+    """A capped solve would depend on where its iterations happened to be: authoring refuses it."""
+    author = _author()
+    monkeypatch.setattr(author, "IK_ITERATIONS", 3)
+    with pytest.raises(author.AuthoringError, match=r"^jab target \[0\.56, 0\.08, 1\.36\]: strike keyframe: "
+                                                    r"IK did not converge in 3 iterations"):
+        author.author_primitive(robot, author.TECHNIQUES[0], guard.vector(ares.DOF_NAMES), log=lambda line: None)
+    assert author.main(["--check", "--only", "jab", "--output", "/nonexistent"]) == 2  # the guard's solve, named
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -159,6 +205,82 @@ def test_ik_reaches_and_respects_limits(robot, guard):
     assert robot.within_limits(res.q, tol=1e-9).all()
     untouched = np.setdiff1d(np.arange(ares.DOF_COUNT), idx)
     assert np.array_equal(res.q[untouched], q0[untouched])
+
+
+class _SineArm:
+    """A 1-DOF 'arm' whose tip moves along x as sin(q): a target at x = 1.2 is out of reach and
+    the Gauss–Newton step from q = 1.4 overshoots far past the best posture (q = π/2)."""
+
+    def site_position(self, site, q):
+        return np.array([np.sin(q[0]), 0.0, 0.0])
+
+    def site_jacobian(self, site, q):
+        return np.array([[np.cos(q[0])], [0.0], [0.0]])
+
+
+def _sine_objective(q: float) -> float:
+    return (1.2 - np.sin(q)) ** 2
+
+
+def test_ik_rejects_a_step_that_does_not_lower_the_objective():
+    arm, task = _SineArm(), [Task("tip", np.array([1.2, 0.0, 0.0]))]
+    q0 = np.array([1.4])
+    start = _sine_objective(1.4)
+    # the undamped step from 1.4 lands near 2.66, where the tip is much further from the target
+    assert _sine_objective(1.4 + (1.2 - np.sin(1.4)) / np.cos(1.4)) > 4 * start
+    one = solve_ik(arm, q0, [0], task, regularization=0.0, max_step_rad=10.0, iterations=1, tol_m=None)
+    assert one.rejected >= 1 and one.iterations == 1
+    assert one.objective < start and 1.4 < one.q[0] < 1.8
+    objectives = [solve_ik(arm, q0, [0], task, regularization=0.0, max_step_rad=10.0, iterations=i, tol_m=None).objective
+                  for i in range(1, 30)]
+    assert all(b <= a for a, b in zip(objectives, objectives[1:]))  # never worse than the last accepted point
+    done = solve_ik(arm, q0, [0], task, regularization=0.0, max_step_rad=10.0, iterations=200, tol_m=None)
+    assert done.converged and done.status == "stationary" and abs(done.q[0] - np.pi / 2) < 1e-4
+
+
+def test_ik_reports_whether_it_converged(robot, guard):
+    q0 = guard.vector(ares.DOF_NAMES)
+    idx = robot.dof_indices([f"l_{j}_{a}" for j in ("shoulder", "elbow", "wrist") for a in "xyz"])
+    tasks = [Task("l_fist", np.array([0.5, 0.15, 1.45]))]
+    capped = solve_ik(robot, q0, idx, tasks, limits=robot.limits, iterations=1)
+    assert not capped.converged and capped.status == "cap" and capped.iterations == 1
+    reached = solve_ik(robot, q0, idx, tasks, limits=robot.limits, iterations=100, tol_m=1e-3, regularization=1e-6)
+    assert reached.converged and reached.status == "reached" and reached.error_m < 1e-3
+    # an unreachable goal (the arm stretched a metre short; Gauss–Newton crawls there, measured
+    # 1,015 linearizations): no tolerance can be met, the solve stops on relative progress
+    far = [Task("l_fist", np.array([1.5, 0.15, 1.45]))]
+    stuck = solve_ik(robot, q0, idx, far, limits=robot.limits, iterations=3000, tol_m=None)
+    assert stuck.converged and stuck.status == "stationary" and stuck.error_m > 0.5
+    assert not solve_ik(robot, q0, idx, far, limits=robot.limits, iterations=100).converged
+    with pytest.raises(ValueError, match="min_damping"):
+        solve_ik(robot, q0, idx, tasks, damping=1e-4, min_damping=1e-3)
+
+
+def test_ik_arithmetic_does_not_depend_on_numpy_or_blas_code_paths(robot, guard, tmp_path):
+    """The same keyframe solve in a child process on the forced AVX2 kernels (tests/cpu_paths.py)
+    gives bitwise the same joint angles: its sums go through fixed-order loops, not BLAS."""
+    import subprocess
+
+    from tests.cpu_paths import forced_avx2_env
+
+    script = tmp_path / "solve.py"
+    script.write_text(
+        "import sys, numpy as np\n"
+        "sys.path.insert(0, sys.argv[1])\n"
+        "from shared import ares\n"
+        "from shared.control.ik import Task, solve_ik\n"
+        "from shared.control.posture import Posture\n"
+        "from shared.robot import Robot\n"
+        "robot = Robot.load()\n"
+        "q0 = Posture.load().vector(ares.DOF_NAMES)\n"
+        "idx = robot.dof_indices([f'l_{j}_{a}' for j in ('clavicle', 'shoulder', 'elbow', 'wrist') for a in 'xz'])\n"
+        "r = solve_ik(robot, q0, idx, [Task('l_fist', np.array([0.56, 0.08, 1.36]))], regularization=2e-5,\n"
+        "             limits=robot.limits, iterations=3000, tol_m=None)\n"
+        "print(r.status, r.iterations, r.q[idx].tobytes().hex())\n")
+    env = {**os.environ, **forced_avx2_env()}
+    child = subprocess.run([sys.executable, str(script), str(REPO)], env=env, capture_output=True, text=True, check=True)
+    here = subprocess.run([sys.executable, str(script), str(REPO)], capture_output=True, text=True, check=True)
+    assert child.stdout.split()[0] == "stationary" and child.stdout == here.stdout
 
 
 def test_arbitration_priority_per_dof():

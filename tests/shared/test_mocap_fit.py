@@ -62,12 +62,20 @@ def test_punch_exemplars_reproduce_their_segments_and_end_at_their_adverbs(rt, p
         assert start > np.radians(100) and abs(end) < np.radians(40)  # right elbow flexion is +z
 
 
-def test_punch_interpolates_between_exemplars_and_the_committed_file_matches(punch):
+def test_punch_interpolates_between_exemplars(punch):
     mid = punch.adverb_ranges.mean(axis=1)
     coeffs, duration = punch.variation(mid)
     assert coeffs.shape == (12, 25) and 0.2 < duration < 0.3
+
+
+@pytest.mark.regenerates
+def test_the_committed_punch_is_what_ares_fit_makes(punch):
+    """Same trajectories (1e-6 rad on a dense grid, at every exemplar and 9 interpolated points),
+    durations, adverbs and metadata; not the same coefficients or hash: the fit's coefficients
+    (up to ~1e7) carry rounding noise that another CPU's BLAS changes (measured: 3e-2 on a
+    coefficient, 2e-9 rad on the trajectory)."""
     committed = Primitive.load(PUNCH.with_name("punch.primitive.json"))
-    assert committed.content_hash == punch.content_hash  # ares fit is reproducible
+    assert committed.differences(punch) == []
 
 
 def test_mirror_swaps_sides_and_is_an_involution():
