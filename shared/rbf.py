@@ -18,12 +18,17 @@ import numba
 
 DEFAULT_RBF_COUNT = 25
 #: Relative singular-value cutoff of the least-squares fit. None = numpy's machine-precision
-#: default, the exact minimum-norm solution of eq. 6. The basis of eqs. 1–4 is badly conditioned
-#: (κ ≈ 8e9 for k = 25, because σ is used unsquared and neighbouring kernels overlap a lot), so
-#: on dense or noisy segments that solution has large cancelling coefficients (up to ~1e7 seen
-#: on 1 kHz-resampled mocap). They evaluate correctly (blending is linear), but a caller that
-#: wants coefficients close to the joint angles can pass e.g. rcond=1e-5: smooth trajectories
-#: then fit within ~1e-9 rad² instead of ~1e-15.
+#: default, the exact minimum-norm solution of eq. 6 — chosen (issue 11) over a regularized fit.
+#: The basis of eqs. 1–4 is badly conditioned (κ ≈ 8e9 for k = 25, because σ is used unsquared
+#: and neighbouring kernels overlap a lot), so the exact solution has large cancelling
+#: coefficients (up to 6e3 for the authored primitives, 1.3e7 for the 1 kHz mocap punch) whose
+#: low digits are rounding noise: another CPU's BLAS moves them by up to 2e-5 / 3e-2, while the
+#: trajectories move by ≤ 1.3e-12 / 1.7e-9 rad. A cutoff (rcond=1e-7) would bound them (≤ 98 /
+#: 2.2e4) and calm the noise, at the price of fit error (authored max 4.5e-7 → 7.8e-6 rad; punch
+#: MSE 1.6e-6 → 3.5e-6 rad², between-sample error 1.2° → 1.5°). Since nothing reads
+#: coefficients except through the trajectory they give (files are compared by trajectories,
+#: shared.primitive.Primitive.differences), the exact fit is kept; measured figures are in
+#: docs/primitives-controller.md and docs/mocap.md (benchmarks/fit_regularization.py).
 DEFAULT_RCOND: float | None = None
 
 
