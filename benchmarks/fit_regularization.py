@@ -2,24 +2,29 @@
 
 The basis of eqs. 1–4 has κ ≈ 8e9, so the exact least-squares coefficients are large and their
 low digits rounding noise. For each relative singular-value cutoff (``none`` = the exact fit of
-eq. 6, then 1e-9 … 1e-5) this fits the same samples as the project does and reports, per data
-set (``authored``: every exemplar path of ``models/primitives/author.py``, 101 samples each;
-``punch``: the five segments of ``models/primitives/segments/punch.json`` retargeted at 1 kHz):
+eq. 6, then 1e-9 … 1e-5) this fits the same samples as the project does: ``authored``, every
+exemplar path of ``models/primitives/author.py`` (101 samples each); ``punch``, the five segments
+of ``models/primitives/segments/punch.json`` retargeted at 1 kHz. Not a speed benchmark, and no
+target: the figures are what ``shared.rbf.DEFAULT_RCOND`` was chosen by (docs/primitives-controller.md).
 
-* ``fit_mse_max_rad2`` — the worst exemplar's mean squared error at the fitted samples;
-* ``fit_err_max_rad`` — the largest |fitted − sample| at the fitted samples;
-* ``between_max_deg`` — punch only: the largest |fit − the segment retargeted at 3 kHz|, i.e.
-  the error between the fitted samples (what ``tests/shared/test_mocap_fit.py`` bounds by 2°);
-* ``coef_max`` — the largest |coefficient|;
-* ``cross_cpu_coef_max`` / ``cross_cpu_traj_max_rad`` — the largest |Δ coefficient| and |Δ joint
+Keys of the JSON object (the last line printed):
+
+* ``benchmark``: "fit_regularization".
+* ``authored``, ``punch``: per cutoff (``none``, ``1e-09``, …), the figures below; ``punch`` is
+  absent when the mocap folder is (then ``notes`` says so).
+  ``fit_mse_max_rad2``, the worst exemplar's mean squared error at the fitted samples;
+  ``fit_err_max_rad``, the largest |fitted − sample| there; ``between_max_deg`` (punch only), the
+  largest |fit − the segment retargeted at 3 kHz|, the error between the fitted samples (what
+  tests/shared/test_mocap_fit.py bounds by 2°); ``coef_max``, the largest |coefficient|;
+  ``cross_cpu_coef_max`` and ``cross_cpu_traj_max_rad``, the largest |Δ coefficient| and |Δ joint
   angle| (on 2001 normalized times) between the fit in this process and the fit of the *same
-  samples* in a child process on numpy's and OpenBLAS's AVX2 code paths (``tests/cpu_paths.py``);
-  ``cross_cpu`` says which settings the child had (empty: this CPU has no AVX-512, so both ran
-  the same kernels and the figures are 0).
+  samples* in a child process on numpy's and OpenBLAS's AVX2 code paths (tests/cpu_paths.py).
+* ``cross_cpu``: the child's settings (empty: this CPU has no AVX-512, both ran the same kernels
+  and the cross-CPU figures are 0).
+* ``notes``: what was left out and why.
+* ``quick``: true for ``--quick`` (the jab, two punch segments, cutoffs none and 1e-7).
 
-Not a speed benchmark. Needs ``../shared/mocap`` for the punch (left out, with a note, if absent).
-Run: ``.venv/bin/python benchmarks/fit_regularization.py [--quick]`` (last line: one JSON object;
-``--quick``: the jab, two punch segments, cutoffs none and 1e-7).
+Run: ``.venv/bin/python benchmarks/fit_regularization.py [--quick]``
 """
 
 from __future__ import annotations
@@ -39,8 +44,8 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "models" / "primitives"))
 
 from shared import ares, rbf  # noqa: E402
+from shared.mocap import mocap_dir  # noqa: E402
 
-MOCAP = REPO.parent / "shared" / "mocap"
 PUNCH = REPO / "models" / "primitives" / "segments" / "punch.json"
 CUTOFFS = (None, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5)
 DENSE = np.linspace(0.0, 1.0, 2001)
@@ -75,9 +80,9 @@ def punch_samples(count: int | None) -> tuple[list, list]:
     cols = [ares.DOF_NAMES.index(d) for d in spec.dofs]
     fitted, dense = [], []
     for seg in spec.segments[:count]:
-        q, times, _, _ = cut_segment(seg, spec, MOCAP, rt)
+        q, times, _, _ = cut_segment(seg, spec, mocap_dir(), rt)
         fitted.append((rbf.normalize_time(times), q[:, cols]))
-        q3, t3, _, _ = cut_segment(seg, spec.model_copy(update={"resample_hz": 3000.0}), MOCAP, rt)
+        q3, t3, _, _ = cut_segment(seg, spec.model_copy(update={"resample_hz": 3000.0}), mocap_dir(), rt)
         dense.append((rbf.normalize_time(t3), q3[:, cols]))
     return fitted, dense
 
@@ -132,10 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     cutoffs = (None, 1e-7) if args.quick else CUTOFFS
     sets = {"authored": (authored_samples(("jab",) if args.quick else None), None)}
     notes = []
-    if MOCAP.is_dir():
+    if mocap_dir().is_dir():
         sets["punch"] = punch_samples(2 if args.quick else None)
     else:
-        notes.append(f"punch left out: {MOCAP} is missing")
+        notes.append(f"punch left out: {mocap_dir()} is missing")
     env = forced_avx2_env()
     with tempfile.TemporaryDirectory() as tmp:
         stored = {"cutoffs": np.array([0.0 if c is None else c for c in cutoffs])}
@@ -148,12 +153,13 @@ def main(argv: list[str] | None = None) -> int:
         subprocess.run([sys.executable, __file__, "--child", str(Path(tmp) / "in.npz"), str(Path(tmp) / "out.npz")],
                        env={**os.environ, **env}, check=True)
         theirs = np.load(Path(tmp) / "out.npz")
-        result: dict = {"cross_cpu": env, "notes": notes}
+        result: dict = {"benchmark": "fit_regularization", "cross_cpu": env, "notes": notes}
         for name, (samples, dense) in sets.items():
             result[name] = {}
             for c_i, (cutoff, fits) in enumerate(zip(cutoffs, fit_all(samples, cutoffs))):
                 child_fits = [theirs[f"{name}_{c_i}_{i}"] for i in range(len(samples))]
                 result[name]["none" if cutoff is None else f"{cutoff:g}"] = figures(samples, fits, child_fits, dense)
+    result["quick"] = args.quick
     print(json.dumps(result))
     return 0
 
