@@ -64,21 +64,22 @@ def _author():
 
 
 def _copy_committed(tmp_path: Path, edit_jab=None) -> Path:
-    """guard.json and jab.json copied into tmp_path, jab's JSON passed through ``edit_jab``."""
-    (tmp_path / "guard.json").write_text((PRIMS / "guard.json").read_text())
-    data = json.loads((PRIMS / "jab.json").read_text())
-    if edit_jab is not None:
-        edit_jab(data)
-    (tmp_path / "jab.json").write_text(json.dumps(data, indent=1))
+    """Every committed primitive file and the guard copied into tmp_path, jab's JSON passed
+    through ``edit_jab``."""
+    for path in PRIMS.glob("*.json"):
+        data = json.loads(path.read_text())
+        if path.name == "jab.json" and edit_jab is not None:
+            edit_jab(data)
+        (tmp_path / path.name).write_text(json.dumps(data, indent=1))
     return tmp_path
 
 
 @pytest.mark.regenerates
 def test_author_check_passes_on_the_committed_files_even_with_other_coefficients(tmp_path, capsys):
-    """``author.py --check`` regenerates (the guard and the jab, to keep the suite fast; CI's
-    ``author.py --check`` does all five) and compares dense trajectories, not coefficients: the
-    committed jab with every coefficient row moved along the basis's weakest direction (by up to
-    0.034, the kind of change another CPU's BLAS makes; the angles move by < 3e-11 rad) passes."""
+    """``author.py --check`` regenerates everything (the guard and all five primitives) and
+    compares dense trajectories, not coefficients: the committed files pass, the jab even with
+    every coefficient row moved along the basis's weakest direction (by up to 0.034, the kind of
+    change another CPU's BLAS makes; the angles move by < 3e-11 rad)."""
     t = np.linspace(0.0, 1.0, 401)
     weakest = np.linalg.svd(rbf.basis_matrix(t, 25))[2][-1]  # unit vector, max |X v| ≈ 9e-11
 
@@ -88,9 +89,9 @@ def test_author_check_passes_on_the_committed_files_even_with_other_coefficients
 
     out = _copy_committed(tmp_path, move_coefficients)
     assert Primitive.load(out / "jab.json").content_hash != Primitive.load(PRIMS / "jab.json").content_hash
-    assert _author().main(["--check", "--only", "jab", "--output", str(out)]) == 0
+    assert _author().main(["--check", "--output", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert printed.count("RBF fit MSE") == 9  # each exemplar's fit error is printed
+    assert printed.count("RBF fit MSE") == 45  # each exemplar's fit error is printed
     assert "primitive files are up to date" in printed
 
 
