@@ -48,7 +48,7 @@ from shared.codec import decode_joint_command, decode_joint_state, decode_messag
 from shared.messages import ControllerEvent, PerformRequest  # noqa: E402
 from shared.primitive import Primitive  # noqa: E402
 from shared.robot import Robot  # noqa: E402
-from services.perform.main import perform  # noqa: E402
+from shared.control.client import perform  # noqa: E402
 
 NAMES = ("jab", "hook", "elbow", "shield", "uppercut")
 RATE_HZ = 100.0

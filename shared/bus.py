@@ -238,3 +238,10 @@ def check_peers_meet(bus: BusConfig, timeout_s: float = 5.0) -> None:
         raise BusError(unreachable_hint(bus, timeout_s))
     raise BusError(f"two Zenoh sessions that both reach the bus ({', '.join(nodes)}) did not reach each other "
                    f"within {timeout_s:.0f} s: {_peers_must_meet(bus)}")
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """``tcp/<host>:<port>`` on a port that was free a moment ago (for a private router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return f"tcp/{host}:{s.getsockname()[1]}"

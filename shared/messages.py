@@ -31,6 +31,9 @@ class PerformRequest(Message):
                                              description="effector target xyz in the world frame, metres")
     duration_s: FiniteFloat | None = Field(default=None, description="duration; default interpolated from exemplars")
     id: str | None = Field(default=None, max_length=128, description="client-chosen id; generated if absent")
+    rest_s: FiniteFloat = Field(default=0.0, ge=0.0, le=600.0,
+                                description="hold the precondition posture (the guard) this long, in sim seconds, "
+                                            "before starting; 0 = start as soon as it is achieved")
 
     @model_validator(mode="after")
     def _one_of(self) -> PerformRequest:

@@ -45,8 +45,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from services.demo.stack import REPO, Stack
-from services.perform.main import perform
+from shared.control.client import perform
+from shared.stack import REPO, Stack
 from shared import keys
 from shared.bus import BusError
 from shared.codec import CodecError, decode_joint_state, decode_message

@@ -11,17 +11,15 @@ from __future__ import annotations
 import json
 import sys
 import threading
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from shared import keys
 from shared.bus import BusError, isolation, open_session, reached
-from shared.codec import CodecError, decode_message, encode_message
+from shared.codec import CodecError, decode_message
 from shared.config import BusConfig, ConfigError, load_config
-from shared.messages import ControllerEvent, PerformReply, PerformRequest
-
-RETRY_S = 0.05
+from shared.control.client import perform
+from shared.messages import ControllerEvent, PerformRequest
 
 
 @dataclass
@@ -34,6 +32,7 @@ class PerformConfig(BusConfig):
     params: list[float] = field(default_factory=list, metadata={"help": "mixing parameters (adverb values)"})
     duration: float | None = field(default=None, metadata={"help": "duration in s (default: from the exemplars)"})
     id: str | None = field(default=None, metadata={"help": "request id (default: the controller picks one)"})
+    rest_s: float = field(default=0.0, metadata={"help": "hold the guard this long (sim s) before starting"})
     robot: str = field(default="ares", metadata={"help": "robot id in robot/{robot}/perform"})
     wait: bool = field(default=False, metadata={"help": "wait for the movement to finish and print that event"})
     timeout_s: float = field(default=10.0, metadata={"help": "how long to wait for the reply and, with --wait, the end"})
@@ -48,26 +47,13 @@ class PerformConfig(BusConfig):
             raise ConfigError("give --target or --params, not both")
         if self.timeout_s <= 0:
             raise ConfigError("timeout_s must be > 0")
+        if not (0 <= self.rest_s <= 600):
+            raise ConfigError(f"rest_s must be in [0, 600] s, got {self.rest_s}")
 
 
 def request_of(cfg: PerformConfig) -> PerformRequest:
     return PerformRequest(primitive=cfg.primitive, target=cfg.target or None, params=cfg.params or None,
-                          duration_s=cfg.duration, id=cfg.id)
-
-
-def perform(session, robot: str, request: PerformRequest | bytes, timeout_s: float = 10.0) -> PerformReply | None:
-    """Send one request and return the controller's reply (None if nobody answered in time)."""
-    payload = request if isinstance(request, bytes) else encode_message(request)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        # A session that has just connected may not know the controller's queryable yet: the get
-        # then ends at once with no reply (the request reached nobody), so it is safe to retry.
-        for reply in session.get(keys.perform(robot), payload=payload, timeout=max(0.01, deadline - time.monotonic())):
-            if reply.ok is not None:
-                return decode_message(PerformReply, reply.ok.payload.to_bytes())
-        if time.monotonic() + RETRY_S >= deadline:
-            return None
-        time.sleep(RETRY_S)
+                          duration_s=cfg.duration, id=cfg.id, rest_s=cfg.rest_s)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,7 +8,14 @@ computed from one absolute start (no drift accumulation); ``--pace fast`` steps 
 (blocking rather than dropping frames when the bus is congested). Sim time 0 starts once a
 joint_states subscriber matches, or after ``--wait-subscriber-s``, so the first frames are not lost.
 
-Run: ``ares sim --connect tcp/127.0.0.1:7447 [--pace fast] [--free-floating] [--rate-hz 100]``
+``--lockstep``: after publishing frame k the simulator waits for the controller's command for it
+(the first command stamped ≥ frame k's sim time, :class:`shared.pacing.CommandGate`) before it
+steps on, or for ``--lockstep-timeout-s`` (counted in ``lockstep_timeouts``). So a run with physics
+goes at the speed of simulator + controller, and is deterministic for a given command sequence.
+Frame 0 is published again every 0.2 s until its command comes (a controller that subscribes late
+still gets it), for up to ``--wait-subscriber-s``; consumers see its ``seq`` 0 repeated.
+
+Run: ``ares sim --connect tcp/127.0.0.1:7447 [--pace fast | --lockstep] [--free-floating] [--rate-hz 100]``
 """
 
 from __future__ import annotations
@@ -28,8 +35,11 @@ from shared.codec import (CodecError, JointState, LayoutAnnouncer, NonFiniteErro
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.service import Service
 
-from shared.pacing import Pacer
+from shared.pacing import CommandGate, Pacer
 from shared.physics import CommandError, Physics
+
+LOCKSTEP_POLL_S = 0.05  # longest single wait for a command, so SIGTERM is noticed quickly
+FRAME0_REPEAT_S = 0.2  # in lockstep, frame 0 is published again this often until its command comes
 
 
 @dataclass
@@ -46,6 +56,10 @@ class SimConfig(ServiceConfig):
     duration_s: float = field(default=0.0, metadata={"help": "stop after this much sim time (0 = run until SIGTERM)"})
     wait_subscriber_s: float = field(default=5.0, metadata={
         "help": "before sim time starts, wait up to this long for a joint_states subscriber (0 = start at once)"})
+    lockstep: bool = field(default=False, metadata={
+        "help": "step only when the controller's command for the last published frame has arrived (overrides pace)"})
+    lockstep_timeout_s: float = field(default=2.0, metadata={
+        "help": "in lockstep, step on anyway after waiting this long for a frame's command (counted)"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -59,6 +73,8 @@ class SimConfig(ServiceConfig):
             raise ConfigError("duration_s must be ≥ 0")
         if not (self.wait_subscriber_s >= 0):
             raise ConfigError("wait_subscriber_s must be ≥ 0")
+        if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0):
+            raise ConfigError(f"lockstep_timeout_s must be > 0, got {self.lockstep_timeout_s}")
 
 
 class Simulator(Service):
@@ -80,6 +96,12 @@ class Simulator(Service):
         self._pub = None
         self._sub = None
         self._count_lock = threading.Lock()
+        self.gate = CommandGate()
+        self._awaiting: float | None = None  # lockstep: stamp of the published frame whose command is due
+        self._deadline = self._repeat_at = 0.0
+        self._started_at = 0.0
+        self._last_timeout_log = float("-inf")
+        self._waited_s = 0.0
 
     @property
     def errors_key(self) -> str:
@@ -88,12 +110,14 @@ class Simulator(Service):
     def start(self) -> None:
         # Fast mode is not bound to the wall clock, so back-pressure beats dropping frames;
         # real time must never stall the physics, so it drops under congestion (the default).
-        congestion = zenoh.CongestionControl.BLOCK if self.cfg.pace == "fast" else zenoh.CongestionControl.DROP
+        unpaced = self.cfg.pace == "fast" or self.cfg.lockstep
+        congestion = zenoh.CongestionControl.BLOCK if unpaced else zenoh.CongestionControl.DROP
         self._pub = self.session.declare_publisher(self.state_key, congestion_control=congestion)
         self._sub = self.session.declare_subscriber(self.command_key, self._on_command)
         self.log.info("simulating %s: %d DOF, timestep %g s, publishing %s at %g Hz, pace %s%s",
                       self.cfg.robot, len(self.physics.dof_names), self.physics.timestep, self.state_key,
-                      self.cfg.rate_hz, self.cfg.pace, ", free-floating" if self.cfg.free_floating else "")
+                      self.cfg.rate_hz, "lockstep" if self.cfg.lockstep else self.cfg.pace,
+                      ", free-floating" if self.cfg.free_floating else "")
         self._wait_until = time.monotonic() + self.cfg.wait_subscriber_s
 
     # --------------------------------------------------------------- subscriber thread
@@ -101,7 +125,6 @@ class Simulator(Service):
         """Decode and validate only; the physics thread applies the targets at its next step."""
         try:
             cmd = decode_joint_command(sample.payload.to_bytes())
-            update = self.physics.validate(cmd)
         except NonFiniteError as exc:
             self.report_error("nan", str(exc), self.command_key)
             return
@@ -113,16 +136,21 @@ class Simulator(Service):
             code = "wrong_length" if "should be" in str(exc) else "decode"
             self.report_error(code, str(exc), self.command_key)
             return
-        except CommandError as exc:
-            self.report_error(exc.code, exc.detail, self.command_key)
-            return
         except Exception as exc:  # a bug here must not kill the subscriber or the service
-            self.log.exception("unexpected error handling a joint command")
+            self.log.exception("unexpected error decoding a joint command")
             self.report_error("internal", f"{type(exc).__name__}: {exc}", self.command_key)
             return
-        self.physics.set_targets(update)
-        with self._count_lock:
-            self.counters["commands"] += 1
+        try:
+            self.physics.set_targets(self.physics.validate(cmd))
+            with self._count_lock:
+                self.counters["commands"] += 1
+        except CommandError as exc:
+            self.report_error(exc.code, exc.detail, self.command_key)
+        except Exception as exc:
+            self.log.exception("unexpected error handling a joint command")
+            self.report_error("internal", f"{type(exc).__name__}: {exc}", self.command_key)
+        finally:  # after the targets are stashed; a rejected command still answers its tick (no stall)
+            self.gate.arrived(float(cmd.stamp))
 
     # --------------------------------------------------------------- main thread
     def step(self) -> float:
@@ -130,13 +158,16 @@ class Simulator(Service):
             if not self._pub.matching_status.matching and time.monotonic() < self._wait_until:
                 return 0.02
             self.pacer = Pacer()
+            self._started_at = time.monotonic()
             self.log.info("sim time starts (%s)", "subscriber matched" if self._pub.matching_status.matching
                           else "no subscriber yet")
+        if self._awaiting is not None:
+            return self._await_command()
         t = self.frame * self.period
         if self.cfg.duration_s and t > self.cfg.duration_s + 1e-9:
             self.stop()
             return 0.0
-        if self.cfg.pace == "realtime":
+        if self.cfg.pace == "realtime" and not self.cfg.lockstep:
             wait = self.pacer.wait_s(t)
             if wait > 0:
                 return wait
@@ -146,11 +177,49 @@ class Simulator(Service):
             self.stop()
             return 0.0
         self._publish()
-        self.frame += 1
-        self.gauges.update(sim_time=self.physics.time, lag_s=self.pacer.lag_s,
-                           drift_s=self.pacer.drift_s(self.physics.time))
-        self.counters["rebases"] = self.pacer.rebases
+        if self.cfg.lockstep:
+            now = time.monotonic()
+            self._awaiting = t
+            first = self.frame == 0
+            self._deadline = now + (max(self.cfg.wait_subscriber_s, self.cfg.lockstep_timeout_s) if first
+                                    else self.cfg.lockstep_timeout_s)
+            self._repeat_at = now + FRAME0_REPEAT_S
+        else:
+            self.frame += 1
+        self._update_gauges()
         return 0.0
+
+    def _await_command(self) -> float:
+        """Lockstep: step on once the command for the published frame is in (or on timeout)."""
+        t0 = time.monotonic()
+        arrived = self.gate.wait(self._awaiting, LOCKSTEP_POLL_S)
+        now = time.monotonic()
+        self._waited_s += now - t0
+        if arrived:
+            self._awaiting = None
+            self.frame += 1
+            return 0.0
+        if now >= self._deadline:
+            self.counters["lockstep_timeouts"] += 1
+            if now - self._last_timeout_log >= 1.0:
+                self._last_timeout_log = now
+                self.log.warning("lockstep: no command for sim time %.3f s after %.2f s; stepping on (%d timeouts)",
+                                 self._awaiting, self.cfg.lockstep_timeout_s, self.counters["lockstep_timeouts"])
+            self._awaiting = None
+            self.frame += 1
+        elif self.frame == 0 and now >= self._repeat_at:  # nobody answered yet: frame 0 again for a late controller
+            self._publish()
+            self._repeat_at = now + FRAME0_REPEAT_S
+        return 0.0
+
+    def _update_gauges(self) -> None:
+        t = self.physics.time
+        wall = time.monotonic() - self._started_at
+        self.gauges.update(sim_time=t, lag_s=self.pacer.lag_s, drift_s=self.pacer.drift_s(t),
+                           speed=t / wall if wall > 0 else 0.0)
+        if self.cfg.lockstep:  # wall time spent waiting for the controller, per frame
+            self.gauges["lockstep_wait_ms"] = 1e3 * self._waited_s / max(self.frame, 1)
+        self.counters["rebases"] = self.pacer.rebases
 
     def _publish(self) -> None:
         positions, velocities = self.physics.state()

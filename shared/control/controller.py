@@ -151,7 +151,7 @@ class Controller:
 
     # ------------------------------------------------------------------ internals
     def _maybe_start(self, stamp: float) -> ControllerEvent | None:
-        pending = self.director.next_ready(self.posture_name, self.defensive.achieved)
+        pending = self.director.next_ready(self.posture_name, self.defensive.achieved, self.defensive.held_s(stamp))
         if pending is None:
             return None
         self.active = pending.module.activate(pending.plan, stamp, pending.id)

@@ -5,7 +5,7 @@ Usage::
 
     director = Director(modules, max_queue=8)
     reply, pending = director.submit(payload_bytes, sim_time=t)   # reply: accepted + id, or rejected
-    nxt = director.next_ready("guard", achieved=True)              # Pending or None
+    nxt = director.next_ready("guard", achieved=True, held_s=0.3)  # Pending or None (rest_s respected)
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from shared.codec import CodecError, decode_message
 from shared.control.primitive_module import Plan, PrimitiveModule, Rejection
 from shared.messages import PerformReply, PerformRequest
+
+REST_TOLERANCE_S = 1e-6  # rests are counted in ticks of a float sim clock
 
 
 @dataclass
@@ -74,9 +76,13 @@ class Director:
                              sim_time=sim_time)
         return reply, pending
 
-    def next_ready(self, posture: str, achieved: bool) -> Pending | None:
-        """Pop the oldest request if its primitive's precondition holds (FIFO: no overtaking)."""
-        if self.queue and self.queue[0].module.precondition(posture, achieved):
+    def next_ready(self, posture: str, achieved: bool, held_s: float = float("inf")) -> Pending | None:
+        """Pop the oldest request if its primitive's precondition holds and has been held for the
+        request's ``rest_s`` (``held_s``: how long it has been achieved); FIFO, no overtaking."""
+        if not self.queue:
+            return None
+        head = self.queue[0]
+        if head.module.precondition(posture, achieved) and held_s >= head.request.rest_s - REST_TOLERANCE_S:
             return self.queue.popleft()
         return None
 

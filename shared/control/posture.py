@@ -109,7 +109,12 @@ class DefensivePosture:
         self._duration = 0.0
         self.engaged = False
         self.achieved = False
+        self.achieved_since: float | None = None  # sim time 'achieved' last became true
         self.last_error_rad = float("inf")
+
+    def held_s(self, now: float) -> float:
+        """How long (sim s) the posture has been achieved without a break; −inf when it is not."""
+        return now - self.achieved_since if self.achieved and self.achieved_since is not None else float("-inf")
 
     def engage(self, now: float, current: np.ndarray) -> float:
         """Start driving from the posture ``current`` (commanded or measured) to the guard; returns the duration."""
@@ -123,12 +128,14 @@ class DefensivePosture:
         self._duration = max(self.min_return_s, 1.875 * distance / self.max_speed)
         self.engaged = True
         self.achieved = False
+        self.achieved_since = None
         return self._duration
 
     def disengage(self) -> None:
         """A primitive took over: the posture is no longer being held."""
         self.engaged = False
         self.achieved = False
+        self.achieved_since = None
 
     def transition_done(self, now: float) -> bool:
         return now >= self._t0 + self._duration - 1e-9
@@ -149,5 +156,7 @@ class DefensivePosture:
         self.last_error_rad = self.error(measured)
         achieved = self.engaged and self.transition_done(now) and self.last_error_rad <= self.tolerance_rad
         changed = achieved != self.achieved
+        if changed:
+            self.achieved_since = float(now) if achieved else None
         self.achieved = achieved
         return changed

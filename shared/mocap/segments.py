@@ -50,6 +50,9 @@ class Segment(_Strict):
     adverbs: list[float] | None = Field(default=None, description="adverb values; default: effector end position")
     mirror: bool = Field(default=False, description="swap left and right (a left punch becomes a right one)")
     skeleton: str | None = Field(default=None, description="skeleton map (default: found from joint names)")
+    hand: Literal["left", "right"] | None = Field(
+        default=None, description="the hand that strikes, as performed (before any mirror); default: the "
+                                  "effector's side, or the other side when mirrored")
     note: str = ""
 
     @model_validator(mode="after")
@@ -69,6 +72,8 @@ class SegmentFile(_Strict):
     resample_hz: float | None = Field(default=120.0, gt=0, description="retarget each segment at this rate")
     adverb_names: list[str] = Field(default_factory=lambda: list(EFFECTOR_ADVERBS))
     posture: str = Field(default="mocap_start", pattern=NAME_PATTERN, description="precondition posture name")
+    actor: str = Field(default="", description="who performed the segments (for leave-one-actor-out evaluation)")
+    method: str = Field(default="", description="how the frame ranges were found")
     segments: list[Segment] = Field(min_length=2)
 
     @model_validator(mode="after")
@@ -86,6 +91,15 @@ class SegmentFile(_Strict):
     @classmethod
     def load(cls, path: str | Path) -> SegmentFile:
         return load_json_model(cls, path, SegmentFileError)
+
+    def hand(self, seg: Segment) -> str:
+        """The hand that performs ``seg`` in its file ("left"/"right"; "" if the effector has no side)."""
+        if seg.hand is not None:
+            return seg.hand
+        side = {"l": "left", "r": "right"}.get(self.effector[:1]) if self.effector[1:2] == "_" else None
+        if side is None:
+            return ""
+        return {"left": "right", "right": "left"}[side] if seg.mirror else side
 
 
 def mirror_q(q: np.ndarray) -> np.ndarray:

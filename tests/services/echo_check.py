@@ -51,7 +51,7 @@ def client(argv: list[str]) -> int:
 
 
 def stack(endpoint: str, log_dir: str) -> int:
-    from services.demo.stack import Stack
+    from shared.stack import Stack
 
     with Stack(endpoint, Path(log_dir)) as s:
         s.start("echo", instance="e1", module="tests.services.echo_service")

@@ -20,7 +20,7 @@ from shared.bus import client_config, open_router, open_session
 from shared.codec import decode_joint_state, decode_message, encode_message
 from shared.messages import ControllerEvent, ErrorReport, PerformRequest
 from shared.robot import Robot
-from services.perform.main import perform
+from shared.control.client import perform
 from tests.conftest import REPO, ServiceProcess, free_port, wait_for
 
 TICK_S = 0.01  # the simulator's default publish rate is 100 Hz: one control tick

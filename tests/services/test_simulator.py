@@ -14,7 +14,7 @@ import pytest
 import zenoh
 
 from services.simulator.main import SimConfig, Simulator
-from shared.pacing import Pacer
+from shared.pacing import CommandGate, Pacer
 from shared.physics import CommandError, Physics
 from shared import ares, keys
 from shared.codec import (FLAG_NAMES, JointCommand, LayoutRegistry, decode_joint_state, decode_message,
@@ -98,6 +98,65 @@ def test_pacer_schedules_against_an_absolute_start():
     assert pacer.wait_s(10.02) > 0
 
 
+def test_command_gate_waits_for_the_tick_command():
+    gate = CommandGate()
+    assert not gate.wait(0.0, timeout_s=0.01)  # nothing arrived yet
+    gate.arrived(0.0)
+    assert gate.wait(0.0, timeout_s=0.0)
+    assert not gate.wait(0.01, timeout_s=0.01)  # a command for an earlier tick does not open a later one
+    threading.Timer(0.05, gate.arrived, args=(0.02,)).start()
+    t0 = time.monotonic()
+    assert gate.wait(0.01, timeout_s=5.0) and time.monotonic() - t0 < 2.0  # a later stamp opens it too
+    gate.arrived(0.005)  # late commands never move it back
+    assert gate.latest() == 0.02 and gate.arrivals == 3
+
+
+def test_lockstep_steps_only_when_each_frame_is_answered(bus, router):
+    """In-process lockstep simulator against a 'controller' session that answers every frame after
+    a delay: no frame is published before the previous one's command, answers are applied before
+    the next step, and a frame nobody answers costs exactly one timeout."""
+    frames: list = []
+    lock = threading.Lock()
+    pub = bus.declare_publisher(keys.joint_commands("lockbot"))
+    answer = {"skip": 7, "delay": 0.01}
+
+    def on_state(sample):
+        s = decode_joint_state(sample.payload.to_bytes())
+        with lock:
+            frames.append((time.monotonic(), s))
+        if s.seq == answer["skip"]:
+            return  # never answered: the simulator must time out once and step on
+        time.sleep(answer["delay"])
+        target = 0.02 * (s.seq + 1)  # a new elbow target per tick
+        pub.put(encode_joint_command(JointCommand(("r_elbow_z",), np.array([target]), stamp=s.stamp, seq=s.seq)))
+
+    bus.declare_subscriber("robot/lockbot/joint_states", on_state)
+    cfg = SimConfig(connect=[router], robot="lockbot", lockstep=True, duration_s=0.3, instance="lock1",
+                    lockstep_timeout_s=0.5, stats_period_s=0.0)
+    sim = Simulator(cfg)
+    t0 = time.monotonic()
+    result = []
+    thread = threading.Thread(target=lambda: result.append(sim.run()))
+    thread.start()
+    thread.join(60)
+    wall = time.monotonic() - t0
+    assert result == [0]
+    assert wait_for(lambda: len({f.seq for _, f in frames}) == 31, timeout=5)
+    with lock:
+        got = list(frames)
+    seqs = [f.seq for _, f in got]
+    assert sorted(set(seqs)) == list(range(31)) and seqs == sorted(seqs)  # frame 0 may repeat, nothing else
+    arrival = {f.seq: t for t, f in reversed(got)}
+    gaps = np.diff([arrival[k] for k in range(31)])
+    assert np.all(gaps >= answer["delay"] * 0.9)  # each frame waited for the previous one's answer
+    assert gaps[answer["skip"]] >= cfg.lockstep_timeout_s * 0.9  # the unanswered frame: one timeout
+    assert sim.counters["lockstep_timeouts"] == 1 and wall >= cfg.lockstep_timeout_s
+    # the answer to frame k (target 0.02 (k+1)) drove the step k -> k+1: the elbow moves toward it
+    elbow = ares.DOF_NAMES.index("r_elbow_z")
+    q = {f.seq: f.positions[elbow] for _, f in got}
+    assert all(q[k + 1] > q[k] for k in range(0, 25) if k != answer["skip"])
+
+
 def test_config_is_checked():
     with pytest.raises(ConfigError):
         SimConfig(pace="slow")
@@ -105,6 +164,8 @@ def test_config_is_checked():
         SimConfig(rate_hz=0.0)
     with pytest.raises(ConfigError, match="physics rate"):
         Simulator(SimConfig(rate_hz=1000.0))
+    with pytest.raises(ConfigError, match="lockstep_timeout_s"):
+        SimConfig(lockstep=True, lockstep_timeout_s=0.0)
 
 
 def test_fast_mode_runs_a_fixed_sim_duration(bus, router):

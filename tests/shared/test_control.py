@@ -406,6 +406,26 @@ def test_controller_sequence_on_sim_clock(robot, guard, primitives):
     assert abs(by[("finished", "h1")].sim_time - h_start.sim_time - 0.5) <= 0.01 + 1e-9
 
 
+def test_rest_s_holds_the_guard_before_starting(robot, guard, primitives):
+    """Queued requests with rest_s start that long after the guard is (re)gained, on the sim clock."""
+    ctl = make_controller(robot, guard, primitives)
+    reqs = {0.0: PerformRequest(primitive="jab", id="a", duration_s=0.4, rest_s=0.3),
+            0.01: PerformRequest(primitive="hook", id="b", duration_s=0.5, rest_s=0.75)}
+    _, events = run_sim(ctl, 6.0, submit_at=reqs)
+    achieved = [e.sim_time for e in events if e.kind == "posture_achieved"]
+    started = {e.id: e.sim_time for e in events if e.kind == "started"}
+    finished = {e.id: e.sim_time for e in events if e.kind == "finished"}
+    assert set(started) == {"a", "b"} and len(achieved) >= 2
+    assert abs(started["a"] - (achieved[0] + 0.3)) < 1e-6  # exactly the rest, in ticks
+    regained = next(t for t in achieved if t > finished["a"])
+    assert abs(started["b"] - (regained + 0.75)) < 1e-6
+    # without a rest a request starts on the tick the guard is achieved (the old behaviour)
+    ctl = make_controller(robot, guard, primitives)
+    _, events = run_sim(ctl, 2.5, submit_at={0.0: PerformRequest(primitive="jab", id="c")})
+    first = next(e.sim_time for e in events if e.kind == "posture_achieved")
+    assert next(e.sim_time for e in events if e.kind == "started") == first
+
+
 def test_clock_reset_preempts(robot, guard, primitives):
     ctl = make_controller(robot, guard, primitives)
     q, _ = run_sim(ctl, 2.0)

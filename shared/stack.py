@@ -1,4 +1,5 @@
-"""Start a set of services as real processes around one router, and stop them cleanly.
+"""Start a set of services as real processes around one router, and stop them cleanly (used by
+``ares demo`` and by the evaluation's dataset generator).
 
 Each service is ``python -m services.<name> --connect <endpoint> …`` with its log in a file. Before
 any starts, the stack checks that two sessions with the settings every member gets (``ARES_*``
@@ -34,7 +35,7 @@ from shared.bus import check_peers_meet, open_router, open_session
 from shared.config import BusConfig, load_config
 
 log = logging.getLogger("ares.stack")
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 
 @dataclass
