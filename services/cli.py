@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("services.recover.main:main", "rewrite an unfinished MCAP file (writer killed) into a valid one"),
     "replay": ("services.replayer.main:main", "replay a mocap file (BVH, ASF/AMC) as Ares joint states on mocap/{stream}/joint_states"),
     "fit": ("services.fit.main:main", "fit a primitive file from segments of human mocap files (e.g. the punch)"),
+    "eval": ("services.eval.main:main", "reproduce Table I: datasets, every recognizer model, DTW baseline, report + plots"),
 }
 
 

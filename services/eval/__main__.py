@@ -1,0 +1,5 @@
+import sys
+
+from services.eval.main import main
+
+sys.exit(main())
