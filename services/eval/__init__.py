@@ -1,0 +1,1 @@
+"""``ares eval``: Table I on this project's data (see ``services.eval.main``)."""
