@@ -26,7 +26,7 @@ from shared.config import ConfigError, load_config
 from shared.evaluation import datasets as dsets
 from shared.evaluation.ares_dataset import GenerationError
 from shared.evaluation.cache import DEFAULT_CACHE_DIR, REPO
-from shared.evaluation.evaluate import PUNCH, ModelSpec, dtw_baseline, evaluate_model, parse_model_spec
+from shared.evaluation.evaluate import dtw_baseline, evaluate_model, parse_model_spec
 from shared.evaluation.plots import report_plots
 from shared.evaluation.progress import Progress
 from shared.evaluation.punch import PUNCH_SOURCES, punch_source
@@ -143,6 +143,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (dsets.DatasetError, GenerationError, MocapFormatError, SegmentFileError, SkeletonMapError, ValueError) as exc:
         print(f"ares eval: error: {exc}", file=sys.stderr)
         return 2
-
-
-__all__ = ["EvalConfig", "ModelSpec", "PUNCH", "main", "run"]

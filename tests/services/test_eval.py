@@ -8,11 +8,9 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-from shared.evaluation.datasets import DEFAULT_MOCAP_ROOT, MOCAP_ROOT_ENV
 from shared.recognition.recognizer import MODELS
 from tests.conftest import REPO
 
@@ -24,10 +22,8 @@ def _fraction(x) -> bool:
 
 
 @pytest.mark.slow
-def test_quick_eval_over_the_bus_writes_the_contract(tmp_path):
-    root = Path(os.environ.get(MOCAP_ROOT_ENV) or DEFAULT_MOCAP_ROOT)
-    if not root.is_dir():
-        pytest.fail(f"this test needs the mocap folder {root} (or set {MOCAP_ROOT_ENV})", pytrace=False)
+def test_quick_eval_over_the_bus_writes_the_contract(tmp_path, mocap_root):
+    root = mocap_root
     out = tmp_path / "eval"
     proc = subprocess.run([sys.executable, "-m", "services.eval", "--quick", "--json", "--no-progress",
                            "--cache-dir", str(tmp_path / "cache"), "--out-dir", str(out), "--mocap-root", str(root)],

@@ -3,9 +3,6 @@ the human clips (retargeted at their own rate, labelled, cached)."""
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,20 +10,11 @@ from shared import ares
 from shared.evaluation import ares_dataset
 from shared.evaluation.ares_dataset import AresSpec, generate, plan_requests
 from shared.evaluation.cache import entry_path
-from shared.evaluation.datasets import (DEFAULT_MOCAP_ROOT, MOCAP_ROOT_ENV, DatasetError, load_ares, load_dataset,
+from shared.evaluation.datasets import (DatasetError, load_ares, load_dataset,
                                         negatives, resolve_mocap_root)
 from shared.evaluation.labels import NONE
 from shared.mocap import read_motion
 from shared.primitive import PRIMITIVES_DIR, Primitive
-
-
-@pytest.fixture(scope="module")
-def mocap_root() -> Path:
-    root = Path(os.environ.get(MOCAP_ROOT_ENV) or DEFAULT_MOCAP_ROOT)
-    if not root.is_dir():
-        pytest.fail(f"this test needs the mocap folder {root} (../shared/mocap beside the checkout, "
-                    f"or set {MOCAP_ROOT_ENV})", pytrace=False)
-    return root
 
 
 def test_the_plan_is_seeded_and_inside_the_exemplar_ranges():

@@ -3,25 +3,14 @@ the dataset built from them labels exactly their frames."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from shared.evaluation import strikes
-from shared.evaluation.datasets import DEFAULT_MOCAP_ROOT, HUMAN_STRIKES_DIR, MOCAP_ROOT_ENV, load_dataset
+from shared.evaluation.datasets import HUMAN_STRIKES_DIR, load_dataset
 from shared.evaluation.labels import NONE
 from shared.mocap.segments import SegmentFile
-
-
-@pytest.fixture(scope="module")
-def mocap_root() -> Path:
-    root = Path(os.environ.get(MOCAP_ROOT_ENV) or DEFAULT_MOCAP_ROOT)
-    if not root.is_dir():
-        pytest.fail(f"this test needs the mocap folder {root} (../shared/mocap beside the checkout, "
-                    f"or set {MOCAP_ROOT_ENV})", pytrace=False)
-    return root
 
 
 def test_committed_segment_files_are_valid_and_name_hands_and_actors():
