@@ -8,7 +8,7 @@ and the DTW baseline, and writes ``recordings/eval/<UTC time>/``: ``report.json`
 (the paper's numbers beside ours) and PNG plots. ``--json`` prints each model's report as one
 JSON line on stdout (the last line is the last model's); progress bars go to stderr.
 
-Run: ``ares eval [--quick] [--model paper --model NAME:key=value,...] [--json]``
+Run: ``ares eval [--quick] [--model paper NAME:key=value,...] [--json]``
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ class EvalConfig:
     """Reproduce Table I on this project's data: datasets, every recognizer model, DTW baseline, report."""
 
     model: list[str] = field(default_factory=list, metadata={
-        "help": "recognizer model to evaluate, NAME or NAME:key=value,... (repeat for several; default every registered)"})
+        "help": "recognizer models to evaluate, each NAME or NAME:key=value,... (several: --model A B:k=v; "
+                "default every registered)"})
     model_option: list[str] = field(default_factory=list, metadata={"help": "key=value option given to every model"})
     quick: bool = field(default=False, metadata={"help": "few movements and few clips (under 2 minutes)"})
     json: bool = field(default=False, metadata={"help": "print each model's report as one JSON line on stdout"})
