@@ -146,13 +146,3 @@ def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02) -> bool:
         time.sleep(interval)
     return bool(predicate())
 
-
-@pytest.fixture(scope="session")
-def mocap_root() -> Path:
-    """The human mocap folder (``../shared/mocap`` or ``$ARES_MOCAP_ROOT``); a test that needs it
-    fails with one line saying so when it is absent."""
-    root = Path(os.environ.get("ARES_MOCAP_ROOT") or REPO.parent / "shared" / "mocap")
-    if not root.is_dir():
-        pytest.fail(f"this test needs the mocap folder {root} (../shared/mocap beside the checkout, "
-                    "or set ARES_MOCAP_ROOT)", pytrace=False)
-    return root

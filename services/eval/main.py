@@ -58,7 +58,7 @@ class EvalConfig:
     negatives: list[str] = field(default_factory=list, metadata={"help": "GLOB of your own mocap: every frame 'none'"})
     positives: list[str] = field(default_factory=list, metadata={"help": "SEGMENTS.json of your own mocap (labelled inside)"})
     skeleton: str | None = field(default=None, metadata={"help": "skeleton map for --negatives (default: from joint names)"})
-    mocap_root: str | None = field(default=None, metadata={"help": "mocap folder (default ../shared/mocap or $ARES_MOCAP_ROOT)"})
+    mocap_root: str | None = field(default=None, metadata={"help": "mocap folder (default ../shared/mocap or $ARES_MOCAP_DIR)"})
     punch: str = field(default="committed", metadata={"help": f"punch source ({', '.join(sorted(PUNCH_SOURCES))}; 'none' to skip)"})
     dtw: bool = field(default=True, metadata={"help": "run the DTW baseline"})
     cache_dir: str | None = field(default=None, metadata={"help": "dataset cache (default .cache/eval)"})

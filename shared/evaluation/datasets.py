@@ -8,7 +8,7 @@
 | ``human_strikes`` | the Bandai-Namco punches, CMU 02_05, CMU 135_06, Boxing_Toes | ``punch`` inside the committed segments (``models/primitives/segments/human_strikes/``), else ``none`` |
 | user | ``negatives(glob)`` (all ``none``) or ``positives(SEGMENTS.json)`` | as above |
 
-Human clips are retargeted to Ares joint space (``shared.mocap``) at the file's own frame rate,
+Human clips (read from ``$ARES_MOCAP_DIR`` or ``../shared/mocap``, or any folder given) are retargeted to Ares joint space (``shared.mocap``) at the file's own frame rate,
 times in seconds from the clip's first frame. The cgspeed CMU BVH's added T-pose (its frame 0,
 the map's rest frame) is left out: it is not part of the motion.
 
@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,7 @@ from shared.evaluation.cache import (DEFAULT_CACHE_DIR, REPO, content_key, file_
                                      write_entry)
 from shared.evaluation.labels import LABEL_DTYPE, NONE, Movement, check_disjoint, label_frames
 from shared.evaluation.progress import SILENT, Progress
-from shared.mocap import read_motion
+from shared.mocap import MOCAP_DIR_ENV, mocap_dir, read_motion
 from shared.mocap.retarget import Retargeter
 from shared.mocap.segments import SegmentFile
 from shared.mocap.skeletons import SKELETONS_DIR, resolve_map
@@ -46,9 +45,6 @@ from shared.primitive import PRIMITIVES_DIR
 
 log = logging.getLogger("ares.eval.datasets")
 
-#: Where the human motion capture is read from unless told otherwise (``../shared/mocap``).
-DEFAULT_MOCAP_ROOT = REPO.parent / "shared" / "mocap"
-MOCAP_ROOT_ENV = "ARES_MOCAP_ROOT"
 HUMAN_STRIKES_DIR = PRIMITIVES_DIR / "segments" / "human_strikes"
 STRIKE_CONTENTS = ("punch", "kick", "slash")  # Bandai-Namco contents left out of "animations"
 STRIKE_TRIALS = ("02_05", "135_06")  # CMU trials left out of "mocap"
@@ -158,10 +154,11 @@ def load_dataset(name: str, *, quick: bool = False, mocap_root: str | Path | Non
 
 
 def resolve_mocap_root(mocap_root: str | Path | None = None) -> Path:
-    """The mocap folder: the argument, else ``$ARES_MOCAP_ROOT``, else ``../shared/mocap``; it must exist."""
-    root = Path(mocap_root or os.environ.get(MOCAP_ROOT_ENV) or DEFAULT_MOCAP_ROOT)
+    """The mocap folder: the argument, else ``shared.mocap.mocap_dir()`` (``$ARES_MOCAP_DIR``, else
+    ``../shared/mocap``); it must exist."""
+    root = Path(mocap_root) if mocap_root else mocap_dir()
     if not root.is_dir():
-        raise DatasetError(f"mocap folder {root} not found: pass --mocap-root DIR (or set {MOCAP_ROOT_ENV}) "
+        raise DatasetError(f"mocap folder {root} not found: pass --mocap-root DIR (or set {MOCAP_DIR_ENV}) "
                            "to the folder holding bandai-namco-1/, cmu/ and other/")
     return root
 

@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from shared.recognition.recognizer import MODELS
-from tests.conftest import REPO
+from tests.conftest import REPO, mocap_path
 
 DATASETS = ("ares", "animations", "mocap", "human_strikes")
 
@@ -22,8 +22,8 @@ def _fraction(x) -> bool:
 
 
 @pytest.mark.slow
-def test_quick_eval_over_the_bus_writes_the_contract(tmp_path, mocap_root):
-    root = mocap_root
+def test_quick_eval_over_the_bus_writes_the_contract(tmp_path):
+    root = mocap_path()
     out = tmp_path / "eval"
     proc = subprocess.run([sys.executable, "-m", "services.eval", "--quick", "--json", "--no-progress",
                            "--cache-dir", str(tmp_path / "cache"), "--out-dir", str(out), "--mocap-root", str(root)],

@@ -15,6 +15,7 @@ from shared.evaluation.datasets import (DatasetError, load_ares, load_dataset,
 from shared.evaluation.labels import NONE
 from shared.mocap import read_motion
 from shared.primitive import PRIMITIVES_DIR, Primitive
+from tests.conftest import mocap_path
 
 
 def test_the_plan_is_seeded_and_inside_the_exemplar_ranges():
@@ -67,7 +68,8 @@ def test_ares_set_over_the_bus_is_deterministic_labelled_and_cached(tmp_path):
     assert first.info["lockstep_timeouts"] == 0 and first.info["sim_speed"] > 0
 
 
-def test_human_clips_keep_their_rate_and_are_all_none(tmp_path, mocap_root):
+def test_human_clips_keep_their_rate_and_are_all_none(tmp_path):
+    mocap_root = mocap_path()
     ds = load_dataset("mocap", quick=True, mocap_root=mocap_root, cache_dir=tmp_path)
     assert [c.name for c in ds.clips] == ["02_03", "09_06"]
     for clip in ds.clips:

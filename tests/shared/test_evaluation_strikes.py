@@ -11,6 +11,7 @@ from shared.evaluation import strikes
 from shared.evaluation.datasets import HUMAN_STRIKES_DIR, load_dataset
 from shared.evaluation.labels import NONE
 from shared.mocap.segments import SegmentFile
+from tests.conftest import mocap_path
 
 
 def test_committed_segment_files_are_valid_and_name_hands_and_actors():
@@ -28,11 +29,13 @@ def test_committed_segment_files_are_valid_and_name_hands_and_actors():
     assert hands == {"left", "right"}  # _001 is the left-hand clip, _002 the right-hand one
 
 
-def test_the_method_reproduces_the_committed_segments(mocap_root, capsys):
+def test_the_method_reproduces_the_committed_segments(capsys):
+    mocap_root = mocap_path()
     assert strikes.main(["--check", "--mocap-root", str(mocap_root)]) == 0, capsys.readouterr().err
 
 
-def test_human_strikes_labels_exactly_the_segment_frames(tmp_path, mocap_root):
+def test_human_strikes_labels_exactly_the_segment_frames(tmp_path):
+    mocap_root = mocap_path()
     ds = load_dataset("human_strikes", quick=True, mocap_root=mocap_root, cache_dir=tmp_path)
     assert {c.name for c in ds.clips} == {"dataset-1_punch_normal_002", "02_05"}
     for clip in ds.clips:
