@@ -25,6 +25,7 @@ Usage::
     interp = AdverbInterpolator(adverb_points, values)   # (N, S), (N, M)
     blended = interp(p)                                   # (M,)
     weights = interp.weights(p)                           # (N,), sums to 1
+    w, dw = interp.weights_jacobian(p)                    # (N,), (N, S): dw[i, a] = ∂w_i/∂p_a
 """
 
 from __future__ import annotations
@@ -167,6 +168,17 @@ class AdverbInterpolator:
         """Kernel radius in the rescaled adverb space."""
         return self._radius
 
+    @property
+    def active(self) -> np.ndarray:
+        """(S,) bool: adverb axes the exemplars span (a degenerate axis does not change the weights)."""
+        return self._active.copy()
+
+    @property
+    def kernel_data(self) -> np.ndarray:
+        """The packed arrays the compiled kernels read, for callers' own numba code
+        (:func:`cardinal_weights_jacobian`). Read-only by contract."""
+        return self._blob
+
     def range_violation(self, p: np.ndarray) -> str | None:
         """None if p may be interpolated, else a sentence saying which adverb is out of range."""
         p = self._check_point(p)
@@ -191,6 +203,15 @@ class AdverbInterpolator:
         w = np.empty(self._n)
         self._raise_for(_cardinal_weights(self._blob, point, w), point)
         return w
+
+    def weights_jacobian(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cardinal weights (N,) at p and their derivatives (N, S) with respect to the adverbs
+        (zero columns for degenerate axes); analytic, for fitting adverbs to observed motion."""
+        point = np.ascontiguousarray(self._as_point(p))
+        w = np.empty(self._n)
+        dw = np.empty((self._n, self._s))
+        self._raise_for(cardinal_weights_jacobian(self._blob, point, w, dw), point)
+        return w, dw
 
     def __call__(self, p: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Blended values (M,) at adverb point p, written into ``out`` if given."""
@@ -287,6 +308,55 @@ def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
             row = o_radial + j * n
             for i in range(n):
                 w[i] += k * blob[row + i]
+    return 0
+
+
+@numba.njit("int64(float64[::1], float64[::1], float64[::1], float64[:, ::1])", cache=True, fastmath=_FAST)
+def cardinal_weights_jacobian(blob: np.ndarray, p: np.ndarray, w: np.ndarray, dw: np.ndarray) -> int:
+    """Weights w (N,) at p as :func:`_cardinal_weights`, and dw (N, S) = ∂w/∂p (same status codes).
+
+    With u = (p − lower)·inv: ∂w_i/∂p_a = inv_a · (linear[a+1, i] + Σ_j ψ'(r_j) ∂r_j/∂u_a · radial[j, i]),
+    and ψ'(r) ∂r/∂u_a = −20 (1 − r)³ (u_a − u_ja) / radius² on active axes (no singularity at r = 0).
+    """
+    status = _cardinal_weights(blob, p, w)
+    if status != 0:
+        return status
+    n = int(blob[_H_N])
+    s = int(blob[_H_S])
+    radius = blob[_H_RADIUS]
+    o_lower = _HEADER
+    o_inv = o_lower + s
+    o_active = o_inv + s
+    o_linear = o_active + s
+    o_radial = o_linear + (s + 1) * n
+    o_unit = o_radial + n * n
+    u = np.empty(s)
+    for a in range(s):
+        u[a] = (p[a] - blob[o_lower + a]) * blob[o_inv + a]
+    for a in range(s):
+        row = o_linear + (a + 1) * n
+        for i in range(n):
+            dw[i, a] = blob[row + i]
+    inv_r2 = 1.0 / (radius * radius)
+    for j in range(n):
+        d2 = 0.0
+        for a in range(s):
+            d = (u[a] - blob[o_unit + j * s + a]) * blob[o_active + a]
+            d2 += d * d
+        r = np.sqrt(d2) / radius
+        if r < 1.0:
+            q = 1.0 - r
+            scale = -20.0 * q * q * q * inv_r2
+            row = o_radial + j * n
+            for a in range(s):
+                g = scale * (u[a] - blob[o_unit + j * s + a]) * blob[o_active + a]
+                if g != 0.0:
+                    for i in range(n):
+                        dw[i, a] += g * blob[row + i]
+    for a in range(s):
+        inv = blob[o_inv + a] * blob[o_active + a]
+        for i in range(n):
+            dw[i, a] *= inv
     return 0
 
 

@@ -73,3 +73,24 @@ def test_bad_queries_raise():
     with pytest.raises(InterpolationError, match="out must be"):
         interp(np.array([0.0, 1.4]), out=np.zeros(3))
     assert interp.range_violation(np.array([0.0, 1.45])) is None
+
+
+def test_weights_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(5)
+    points = np.column_stack([np.full(9, 0.45), GRID])  # a degenerate first axis: zero column
+    interp = AdverbInterpolator(points, rng.normal(size=(9, 4)))
+    h = 1e-6
+    for _ in range(20):
+        p = np.array([0.45, *rng.uniform([-0.22, 1.18], [0.22, 1.62])])
+        w, dw = interp.weights_jacobian(p)
+        np.testing.assert_allclose(w, interp.weights(p), atol=1e-14)
+        assert dw.shape == (9, 3)
+        np.testing.assert_array_equal(dw[:, 0], 0.0)
+        for a in (1, 2):
+            e = np.zeros(3)
+            e[a] = h
+            numeric = (interp.weights(p + e) - interp.weights(p - e)) / (2 * h)
+            np.testing.assert_allclose(dw[:, a], numeric, atol=1e-6)
+        np.testing.assert_allclose(dw.sum(axis=0), 0.0, atol=1e-9)  # weights always sum to 1
+    with pytest.raises(OutOfRangeError):
+        interp.weights_jacobian(np.array([0.45, 5.0, 1.4]))
