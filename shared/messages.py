@@ -97,17 +97,29 @@ class DecisionEvent(Message):
 
 
 class Prediction(Message):
+    """The rest of a movement of one stream, fitted to the frames seen so far (§III: least squares
+    against the interpolator's output over the mixing parameters, the start and the duration)."""
+
     source: str
     stream: str
     primitive: str
-    seq: int
-    stamp: FiniteFloat
-    params: list[FiniteFloat]
-    phase: FiniteFloat
-    residual_rad: FiniteFloat
+    seq: int = Field(description="seq of the newest frame the fit used")
+    stamp: FiniteFloat = Field(description="time of the newest frame the fit used (sim or source time), s")
+    params: list[FiniteFloat] = Field(description="fitted mixing parameters (adverb values, the primitive's order)")
+    phase: FiniteFloat = Field(description="fitted normalized time of the newest frame, in [0, 1]")
+    residual_rad: FiniteFloat = Field(description="RMS of observed minus fitted angles over the fitted frames, rad")
     dofs: list[str]
-    times: list[FiniteFloat] = Field(description="future times of the predicted rest, s")
+    times: list[FiniteFloat] = Field(description="future times of the predicted rest, s; the last is the predicted end")
     positions: list[list[FiniteFloat]] = Field(description="[time][dof] predicted angles, rad")
+    start_time: FiniteFloat | None = Field(default=None, description="fitted start of the movement, s (stamp's clock)")
+    duration_s: FiniteFloat | None = Field(default=None, description="fitted duration of the movement, s")
+    effector: str | None = Field(default=None, description="site whose end position is predicted, e.g. l_fist")
+    end_position: list[FiniteFloat] | None = Field(default=None, min_length=3, max_length=3, description=(
+        "predicted effector position at the end, world frame, m (forward kinematics of the predicted end "
+        "angles with the stream's newest posture elsewhere)"))
+    frames: int = Field(default=0, ge=0, description="frames in the fit")
+    movement: int = Field(default=0, ge=0, description="number of this movement of the stream and primitive")
+    final: bool = Field(default=False, description="the movement has ended: the fit covers all of it, no more updates")
 
 
 class ErrorReport(Message):

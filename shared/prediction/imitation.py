@@ -1,0 +1,153 @@
+"""Imitation: turn the final prediction of a movement seen on a stream into a perform request, so
+the robot does the same primitive with the fitted parameters and duration (the perceptuo-motor
+premise of the paper: what is recognized can be executed).
+
+Several primitives may have followed one movement to its end (the classifiers of the same arm
+accept each other's frames); their final predictions are grouped by overlapping time spans and
+the one fitting best (lowest RMS residual) wins, once ``grace_s`` (wall time) has passed since the
+first of the group arrived. A winner fitting worse than ``max_rms_deg`` is not imitated.
+
+The request, ``by="target"`` (default): the effector's position at the predicted end, computed by
+forward kinematics of the *robot's* rest posture (the guard its primitives start from) with the
+primitive's DOFs at the predicted end angles — so a movement seen on another body (a human's
+retargeted stream, with its own spine and shoulders) maps to the same arm posture on the robot,
+and the controller's IK refinement lands the effector there. ``by="params"``: the fitted adverbs
+as mixing parameters (pure interpolation; an adverb axis the exemplars do not span then has no
+effect). Either way the duration is the fitted one, clipped to what the controller accepts.
+
+Usage::
+
+    planner = ImitationPlanner(robot, q_guard)
+    planner.add(prediction, now=time.monotonic())       # every Prediction of the imitated stream
+    for choice in planner.due(time.monotonic()):
+        perform(session, "ares", choice.request)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.messages import PerformRequest, Prediction
+
+BY = ("target", "params")
+
+
+@dataclass(frozen=True)
+class ImitationSettings:
+    by: str = "target"
+    max_rms_deg: float = 3.0
+    grace_s: float = 0.15
+    min_duration_s: float = 0.1
+    max_duration_s: float = 5.0
+    id_prefix: str = "imitate"
+
+    def __post_init__(self) -> None:
+        if self.by not in BY:
+            raise ValueError(f"by must be one of {BY}, got {self.by!r}")
+        if not (self.max_rms_deg > 0 and self.grace_s >= 0 and 0 < self.min_duration_s <= self.max_duration_s):
+            raise ValueError("need max_rms_deg > 0, grace_s ≥ 0 and 0 < min_duration_s ≤ max_duration_s")
+
+
+@dataclass
+class Choice:
+    """What the planner decided for one movement."""
+
+    request: PerformRequest | None  # None: nothing good enough to imitate
+    chosen: Prediction
+    candidates: list[Prediction]
+    reason: str = ""
+
+
+@dataclass
+class _Group:
+    first_seen: float
+    span: tuple[float, float]
+    finals: list[Prediction] = field(default_factory=list)
+
+
+def span_of(p: Prediction) -> tuple[float, float]:
+    start = p.start_time if p.start_time is not None else p.stamp
+    duration = p.duration_s if p.duration_s is not None else 0.0
+    return float(start), float(start + duration)
+
+
+def _overlap(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    return min(a[1], b[1]) - max(a[0], b[0]) > 0.0
+
+
+class ImitationPlanner:
+    """Groups final predictions per movement and builds the request for the best; see the module docstring."""
+
+    def __init__(self, robot, rest: np.ndarray, settings: ImitationSettings = ImitationSettings()) -> None:
+        self.robot = robot
+        self.rest = np.asarray(rest, dtype=np.float64).copy()
+        if self.rest.shape != (len(robot.dof_names),):
+            raise ValueError(f"rest posture must have shape ({len(robot.dof_names)},), got {self.rest.shape}")
+        self.settings = settings
+        self._index = {n: i for i, n in enumerate(robot.dof_names)}
+        self._groups: list[_Group] = []
+        self._done: list[tuple[float, float]] = []  # spans already imitated (late finals of them are ignored)
+        self._count = 0
+
+    def add(self, prediction: Prediction, now: float) -> bool:
+        """Take one prediction; True if it is a final one that joined a pending movement."""
+        if not prediction.final:
+            return False
+        span = span_of(prediction)
+        if any(_overlap(span, done) for done in self._done):
+            return False
+        for group in self._groups:
+            if _overlap(span, group.span):
+                group.finals.append(prediction)
+                group.span = (min(group.span[0], span[0]), max(group.span[1], span[1]))
+                return True
+        self._groups.append(_Group(now, span, [prediction]))
+        return True
+
+    def due(self, now: float) -> list[Choice]:
+        """Decisions for the movements whose grace period has passed."""
+        ready = [g for g in self._groups if now - g.first_seen >= self.settings.grace_s]
+        self._groups = [g for g in self._groups if g not in ready]
+        out = []
+        for group in ready:
+            self._done.append(group.span)
+            best = min(group.finals, key=lambda p: p.residual_rad)
+            out.append(self.choose(best, group.finals))
+        del self._done[:-64]  # bounded: only recent movements can still overlap
+        return out
+
+    def choose(self, best: Prediction, candidates: list[Prediction]) -> Choice:
+        st = self.settings
+        rms_deg = math.degrees(best.residual_rad)
+        if rms_deg > st.max_rms_deg:
+            return Choice(None, best, candidates, f"best fit {best.primitive} is {rms_deg:.2f}° RMS off "
+                                                  f"(limit {st.max_rms_deg}°): not imitated")
+        try:
+            request = self.request(best)
+        except ValueError as exc:
+            return Choice(None, best, candidates, str(exc))
+        return Choice(request, best, candidates, f"{best.primitive} fits best ({rms_deg:.2f}° RMS) of "
+                                                 f"{sorted({c.primitive for c in candidates})}")
+
+    def request(self, p: Prediction) -> PerformRequest:
+        """The perform request that repeats the movement of prediction ``p`` (see the module docstring)."""
+        st = self.settings
+        if p.duration_s is None:
+            raise ValueError(f"prediction of {p.primitive} has no fitted duration")
+        duration = float(np.clip(p.duration_s, st.min_duration_s, st.max_duration_s))
+        self._count += 1
+        rid = f"{st.id_prefix}-{p.source}-{p.stream}-{p.movement}-{self._count}"[:128]
+        if st.by == "params":
+            return PerformRequest(primitive=p.primitive, params=list(p.params), duration_s=duration, id=rid)
+        if p.effector is None or not p.positions:
+            raise ValueError(f"prediction of {p.primitive} has no effector or end angles: cannot aim at a target")
+        unknown = [d for d in p.dofs if d not in self._index]
+        if unknown or len(p.positions[-1]) != len(p.dofs):
+            raise ValueError(f"prediction of {p.primitive} names DOFs the robot lacks: {unknown[:5]}")
+        q = self.rest.copy()
+        q[[self._index[d] for d in p.dofs]] = p.positions[-1]
+        target = self.robot.site_position(p.effector, q)
+        return PerformRequest(primitive=p.primitive, target=[float(x) for x in target], duration_s=duration, id=rid)
