@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("services.replayer.main:main", "replay a mocap file (BVH, ASF/AMC) as Ares joint states on mocap/{stream}/joint_states"),
     "fit": ("services.fit.main:main", "fit a primitive file from segments of human mocap files (e.g. the punch)"),
     "eval": ("services.eval.main:main", "reproduce Table I: datasets, every recognizer model, DTW baseline, report + plots"),
+    "predict": ("services.predictor.main:main", "predict the rest of recognized movements (fitted parameters, trajectory, end position)"),
+    "imitate": ("services.imitator.main:main", "perform back the movements seen on a stream (--stream SOURCE/STREAM)"),
 }
 
 

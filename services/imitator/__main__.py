@@ -1,0 +1,5 @@
+import sys
+
+from services.imitator.main import main
+
+sys.exit(main())

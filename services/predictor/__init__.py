@@ -1,0 +1,1 @@
+"""The prediction service: predicts the rest of recognized movements (paper §III)."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.predictor.main import main
+
+sys.exit(main())
