@@ -1,13 +1,16 @@
-"""``ares replay``: a mocap file (BVH or ASF/AMC) on the bus as Ares joint states.
+"""``ares replay``: a mocap file (BVH or ASF/AMC), or a recorded joint stream (MCAP), on the bus as Ares joint states.
 
 Reads the file, retargets the chosen frames to Ares's 132 DOF (``shared.mocap``; the skeleton map
 is found from the joint names unless ``--skeleton`` names one), logs the retarget quality, then
 publishes ``mocap/{stream}/joint_states`` (binary JointState: stamp = source time in s, ``source``
-= file name, ``frame`` = the file's frame number) at the file's frame rate × ``--rate``. Frame i
+= file name, ``frame`` = the file's frame number) at the file's frame rate × ``--rate``. An ``.mcap`` file the recorder wrote is replayed from its
+``--topic`` (default ``robot/ares/joint_states``: the robot's own performances as a second stream),
+as recorded (no retargeting; stamps from its first frame, ``frame`` = the recorded seq). Frame i
 is due at ``t0 + i·dt/rate`` from one absolute start, so timing does not drift. Progress is
 logged; SIGTERM stops it cleanly (exit 0); without ``--loop`` it exits 0 after the last frame.
 
 Run: ``ares replay ../shared/mocap/cmu/asfamc/02_05.amc --stream cmu --rate 1 [--loop] [--start 100 --end 400]``
+· ``ares replay recordings/run.mcap --stream ares_copy``
 """
 
 from __future__ import annotations
@@ -23,12 +26,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from shared import ares, keys
 from shared.codec import JointState, LayoutAnnouncer, encode_joint_state
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.mocap import MocapFormatError, read_motion
 from shared.mocap.retarget import Retargeted, Retargeter
 from shared.mocap.skeletons import SkeletonMapError, resolve_map
+from shared.recording.joint_streams import read_joint_states
 from shared.service import Service, setup_logging
 
 log = logging.getLogger("ares.replayer")
@@ -38,8 +44,9 @@ log = logging.getLogger("ares.replayer")
 class ReplayConfig(ServiceConfig):
     """Replay a mocap file as Ares joint states."""
 
-    file: str | None = field(default=None, metadata={"help": "mocap file (.bvh, or .amc with its .asf beside it)",
-                                                      "positional": True})
+    file: str | None = field(default=None, metadata={"help": "mocap file (.bvh, or .amc with its .asf beside it), "
+                                                              "or a recording (.mcap)", "positional": True})
+    topic: str = field(default="robot/ares/joint_states", metadata={"help": "joint-state topic to replay from an .mcap"})
     stream: str | None = field(default=None, metadata={"help": "stream name in mocap/{stream}/joint_states (default: file stem)"})
     rate: float = field(default=1.0, metadata={"help": "playback speed factor (2 = twice as fast)"})
     loop: bool = field(default=False, metadata={"help": "start again after the last frame"})
@@ -76,6 +83,8 @@ class ReplayConfig(ServiceConfig):
 
 def load_clip(cfg: ReplayConfig) -> Retargeted:
     """Read, cut to [start, end] and retarget the file (raises MocapFormatError / SkeletonMapError / ValueError)."""
+    if Path(cfg.file).suffix == ".mcap":
+        return load_recording(cfg)
     motion = read_motion(cfg.file, asf=cfg.asf, fps=cfg.fps)
     first, last = motion.first_frame, motion.first_frame + motion.frame_count - 1
     start = first if cfg.start is None else cfg.start
@@ -84,6 +93,25 @@ def load_clip(cfg: ReplayConfig) -> Retargeted:
         raise ValueError(f"{cfg.file}: frames {start}..{end} outside the file's {first}..{last}")
     return Retargeter()(motion, resolve_map(cfg.skeleton, motion), rate_hz=cfg.resample_hz,
                         start=start - first, end=end - first + 1)
+
+
+def load_recording(cfg: ReplayConfig) -> Retargeted:
+    """A recorded joint stream as a clip: frames numbered by their recorded seq, cut to [start, end]
+    (raises RecordingError, a ValueError)."""
+    times, q, seqs = read_joint_states(cfg.file, cfg.topic)
+    keep = np.ones(len(seqs), dtype=bool)
+    if cfg.start is not None:
+        keep &= seqs >= cfg.start
+    if cfg.end is not None:
+        keep &= seqs <= cfg.end
+    if keep.sum() < 2:
+        raise ValueError(f"{cfg.file}: fewer than 2 frames of {cfg.topic} with seq in [{cfg.start}, {cfg.end}]")
+    times, q, seqs = times[keep], q[keep], seqs[keep]
+    steps = np.diff(times)
+    if np.any(steps <= 0):
+        raise ValueError(f"{cfg.file}: {cfg.topic} stamps do not increase (seq {int(seqs[1:][steps <= 0][0])})")
+    return Retargeted(q=q, times=times - times[0], frames=seqs, fps=float(1.0 / np.median(steps)),
+                      source=Path(cfg.file).name, map_name="recorded", clamped=np.zeros(len(seqs), dtype=bool))
 
 
 class Replayer(Service):
@@ -161,6 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("stopped before the first frame")
         return 0
     q = clip.quality
-    log.info("retargeted with map %s: limb-direction error median %.2f° (p90 %.2f°), %.1f%% frames clamped",
-             clip.map_name, q.median_deg, q.p90_deg, 100 * clip.clamp_rate)
+    if q is not None:
+        log.info("retargeted with map %s: limb-direction error median %.2f° (p90 %.2f°), %.1f%% frames clamped",
+                 clip.map_name, q.median_deg, q.p90_deg, 100 * clip.clamp_rate)
     return Replayer(cfg, clip).run()

@@ -78,3 +78,24 @@ def test_replay_rejects_a_corrupt_file_with_file_and_line(tmp_path, spawn):
     out = proc.output()
     # file:line of the damaged CHANNELS line and what was wrong, on stderr's one-line summary
     assert f"ares replay: {bad}:10: CHANNELS of Ab: unknown channel 'JOINT'" in out, out
+
+
+@pytest.mark.slow
+def test_replay_of_a_recording_republishes_the_robot_frames_as_a_second_stream(bus, router, spawn, tmp_path):
+    from shared.recording.joint_streams import write_joint_states
+
+    rng = np.random.default_rng(9)
+    q = rng.uniform(-1, 1, (40, ares.DOF_COUNT))
+    path = write_joint_states(tmp_path / "run.mcap", 5.0 + np.arange(40) / 100, q)
+    received = []
+    sub = bus.declare_subscriber(keys.mocap_joint_states("copy"),
+                                 lambda sample: received.append(decode_joint_state(sample.payload.to_bytes())))
+    proc = spawn("-m", "services.replayer", str(path), "--connect", router, "--stream", "copy", "--start", "10",
+                 "--stats-period-s", "0")
+    assert wait_for(lambda: not proc.alive(), timeout=30), "replayer did not finish"
+    assert proc.terminate() == 0, proc.output()
+    sub.undeclare()
+    assert [s.frame for s in received] == list(range(10, 40))  # the recorded seqs
+    assert received[0].stamp == pytest.approx(0.0) and received[-1].stamp == pytest.approx(0.29)
+    assert received[0].source == "run.mcap"
+    assert np.abs(np.stack([s.positions for s in received]) - q[10:]).max() == 0.0
