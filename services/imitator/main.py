@@ -4,9 +4,8 @@ Subscribes to ``prediction/{source}/{stream}/*`` (the predictor's output). When 
 stream has ended (a final prediction), it waits ``--grace-s`` for the other primitives' finals of
 the same movement, takes the one fitting best and — if its RMS residual is under
 ``--max-rms-deg`` — asks the controller (``robot/{robot}/perform``) for the same primitive with the
-fitted parameters and duration: by default aimed at the effector's predicted end position on the
-robot's own body (``--by target``), or with the fitted adverbs as mixing parameters
-(``--by params``); see :mod:`shared.prediction.imitation`. Every decision is logged; counters on
+fitted parameters and duration: by default aimed at the effector's predicted end position
+(``--by target``), or with the fitted adverbs as mixing parameters (``--by params``); see :mod:`shared.prediction.imitation`. Every decision is logged; counters on
 the stats key; rejected requests and bad payloads on ``service/imitator/{instance}/errors``.
 
 The robot's own stream (``robot/{robot}``) cannot be imitated: each copy would be seen and copied again.
@@ -17,15 +16,13 @@ Run: ``ares imitate --stream mocap/jab_copy --connect tcp/127.0.0.1:7447``
 from __future__ import annotations
 
 import queue
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from shared import ares, keys
+from shared import keys
 from shared.codec import CodecError, decode_message
 from shared.config import ConfigError, ServiceConfig, load_config
-from shared.control.posture import DEFAULT_GUARD_PATH, Posture, PostureFileError
 from shared.messages import Prediction
 from shared.prediction.imitation import BY, ImitationPlanner, ImitationSettings
 from shared.service import Service
@@ -43,8 +40,6 @@ class ImitatorConfig(ServiceConfig):
         "help": "do not imitate a movement whose best fit is worse than this (RMS, degrees)"})
     grace_s: float = field(default=ImitationSettings.grace_s, metadata={
         "help": "wait this long (wall) for the other primitives' final predictions of a movement"})
-    posture: str = field(default=str(DEFAULT_GUARD_PATH), metadata={
-        "help": "the robot's rest posture file (its body around the imitated arm)"})
     min_duration_s: float = field(default=ImitationSettings.min_duration_s, metadata={"help": "shortest duration asked for"})
     max_duration_s: float = field(default=ImitationSettings.max_duration_s, metadata={"help": "longest duration asked for"})
     perform_timeout_s: float = field(default=5.0, metadata={"help": "how long to wait for the controller's reply"})
@@ -141,11 +136,4 @@ class ImitatorService(Service):
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(ImitatorConfig, argv, prog="ares imitate")
-    try:
-        from shared.robot import Robot
-
-        planner = ImitationPlanner(Robot.load(), Posture.load(cfg.posture).vector(ares.DOF_NAMES), cfg.settings())
-    except (PostureFileError, ValueError, OSError) as exc:
-        print(f"ares imitate: {exc}", file=sys.stderr)
-        return 2
-    return ImitatorService(cfg, planner).run()
+    return ImitatorService(cfg, ImitationPlanner(cfg.settings())).run()

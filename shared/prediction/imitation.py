@@ -7,17 +7,18 @@ accept each other's frames); their final predictions are grouped by overlapping 
 the one fitting best (lowest RMS residual) wins, once ``grace_s`` (wall time) has passed since the
 first of the group arrived. A winner fitting worse than ``max_rms_deg`` is not imitated.
 
-The request, ``by="target"`` (default): the effector's position at the predicted end, computed by
-forward kinematics of the *robot's* rest posture (the guard its primitives start from) with the
-primitive's DOFs at the predicted end angles — so a movement seen on another body (a human's
-retargeted stream, with its own spine and shoulders) maps to the same arm posture on the robot,
-and the controller's IK refinement lands the effector there. ``by="params"``: the fitted adverbs
-as mixing parameters (pure interpolation; an adverb axis the exemplars do not span then has no
-effect). Either way the duration is the fitted one, clipped to what the controller accepts.
+The request, ``by="target"`` (default): the effector's predicted end position (the prediction's
+``end_position``: forward kinematics of the predicted end angles with the seen body's own posture
+elsewhere, so for a human's retargeted stream it is where the human's fist ended, trunk turn
+included), which the controller reaches through the primitive's adverbs (its target space) and
+its IK refinement. ``by="params"``: the fitted adverbs as mixing parameters (pure interpolation;
+an adverb axis the exemplars do not span then has no effect; a primitive seen on a human has the
+human's adverb box, not the robot's). Either way the duration is the fitted one, clipped to what
+the controller accepts.
 
 Usage::
 
-    planner = ImitationPlanner(robot, q_guard)
+    planner = ImitationPlanner()
     planner.add(prediction, now=time.monotonic())       # every Prediction of the imitated stream
     for choice in planner.due(time.monotonic()):
         perform(session, "ares", choice.request)
@@ -81,13 +82,8 @@ def _overlap(a: tuple[float, float], b: tuple[float, float]) -> bool:
 class ImitationPlanner:
     """Groups final predictions per movement and builds the request for the best; see the module docstring."""
 
-    def __init__(self, robot, rest: np.ndarray, settings: ImitationSettings = ImitationSettings()) -> None:
-        self.robot = robot
-        self.rest = np.asarray(rest, dtype=np.float64).copy()
-        if self.rest.shape != (len(robot.dof_names),):
-            raise ValueError(f"rest posture must have shape ({len(robot.dof_names)},), got {self.rest.shape}")
+    def __init__(self, settings: ImitationSettings = ImitationSettings()) -> None:
         self.settings = settings
-        self._index = {n: i for i, n in enumerate(robot.dof_names)}
         self._groups: list[_Group] = []
         self._done: list[tuple[float, float]] = []  # spans already imitated (late finals of them are ignored)
         self._count = 0
@@ -142,12 +138,7 @@ class ImitationPlanner:
         rid = f"{st.id_prefix}-{p.source}-{p.stream}-{p.movement}-{self._count}"[:128]
         if st.by == "params":
             return PerformRequest(primitive=p.primitive, params=list(p.params), duration_s=duration, id=rid)
-        if p.effector is None or not p.positions:
-            raise ValueError(f"prediction of {p.primitive} has no effector or end angles: cannot aim at a target")
-        unknown = [d for d in p.dofs if d not in self._index]
-        if unknown or len(p.positions[-1]) != len(p.dofs):
-            raise ValueError(f"prediction of {p.primitive} names DOFs the robot lacks: {unknown[:5]}")
-        q = self.rest.copy()
-        q[[self._index[d] for d in p.dofs]] = p.positions[-1]
-        target = self.robot.site_position(p.effector, q)
-        return PerformRequest(primitive=p.primitive, target=[float(x) for x in target], duration_s=duration, id=rid)
+        if p.end_position is None:
+            raise ValueError(f"prediction of {p.primitive} has no predicted end position (no effector): "
+                             "imitate it by params")
+        return PerformRequest(primitive=p.primitive, target=list(p.end_position), duration_s=duration, id=rid)

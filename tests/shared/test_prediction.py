@@ -235,32 +235,31 @@ def test_tracker_rejects_bad_frames_and_restarts_when_time_goes_back(models, rob
 
 
 # ----------------------------------------------------------------------------- imitation planner
-def _final(primitive, rms_deg, start, end_angles, dofs, effector="l_fist", movement=1):
+def _final(primitive, rms_deg, start, end=(0.5, 0.1, 1.4), movement=1, duration=0.45):
     return Prediction(source="mocap", stream="copy", primitive=primitive, seq=1, stamp=start + 0.5,
-                      params=[0.56, 0.1, 1.4], phase=1.0, residual_rad=math.radians(rms_deg), dofs=list(dofs),
-                      times=[start + 0.45], positions=[list(end_angles)], start_time=start, duration_s=0.45,
-                      effector=effector, end_position=[0, 0, 0], frames=30, movement=movement, final=True)
+                      params=[0.56, 0.1, 1.4], phase=1.0, residual_rad=math.radians(rms_deg), dofs=["l_elbow_z"],
+                      times=[start + duration], positions=[[0.0]], start_time=start, duration_s=duration,
+                      effector="l_fist", end_position=list(end), frames=30, movement=movement, final=True)
 
 
-def test_imitation_takes_the_best_fit_of_a_movement_and_aims_at_its_end(primitives, robot, guard):
-    jab, hook = primitives["jab"], primitives["hook"]
-    end = jab.exemplar_trajectory(4, np.array([1.0]))[0]
-    planner = ImitationPlanner(robot, guard, ImitationSettings(grace_s=0.1))
-    assert planner.add(_final("hook", 2.5, 1.0, hook.exemplar_trajectory(4, np.array([1.0]))[0], hook.dofs), now=0.0)
-    assert planner.add(_final("jab", 0.4, 1.01, end, jab.dofs), now=0.05)
+def test_imitation_takes_the_best_fit_of_a_movement_and_aims_at_its_end():
+    planner = ImitationPlanner(ImitationSettings(grace_s=0.1))
+    assert not planner.add(_final("jab", 0.4, 1.0).model_copy(update={"final": False}), now=0.0)  # not ended
+    assert planner.add(_final("hook", 2.5, 1.0, end=(0.4, 0.0, 1.5)), now=0.0)
+    assert planner.add(_final("jab", 0.4, 1.01), now=0.05)
     assert planner.due(now=0.05) == []  # still in the grace period
     [choice] = planner.due(now=0.2)
     assert choice.chosen.primitive == "jab" and len(choice.candidates) == 2
     request = choice.request
     assert request.primitive == "jab" and request.duration_s == pytest.approx(0.45)
-    q = guard.copy()
-    q[robot.dof_indices(jab.dofs)] = end
-    np.testing.assert_allclose(request.target, robot.site_position("l_fist", q), atol=1e-12)
+    assert request.target == [0.5, 0.1, 1.4] and request.id.startswith("imitate-mocap-copy-1")
     # a late final of the same movement is not imitated twice; a bad fit is not imitated at all
-    assert not planner.add(_final("shield", 1.0, 1.02, end, jab.dofs), now=0.3)
-    assert planner.add(_final("jab", 4.0, 3.0, end, jab.dofs, movement=2), now=0.3)
+    assert not planner.add(_final("shield", 1.0, 1.02), now=0.3)
+    assert planner.add(_final("jab", 4.0, 3.0, movement=2), now=0.3)
     [choice] = planner.due(now=1.0)
     assert choice.request is None and "not imitated" in choice.reason
-    by_params = ImitationPlanner(robot, guard, ImitationSettings(by="params", grace_s=0.0))
-    by_params.add(_final("jab", 0.4, 5.0, end, jab.dofs), now=0.0)
-    assert by_params.due(now=0.0)[0].request.params == [0.56, 0.1, 1.4]
+    # by params; durations outside the controller's range are clipped into it
+    by_params = ImitationPlanner(ImitationSettings(by="params", grace_s=0.0))
+    by_params.add(_final("jab", 0.4, 5.0, duration=0.05), now=0.0)
+    request = by_params.due(now=0.0)[0].request
+    assert request.params == [0.56, 0.1, 1.4] and request.duration_s == 0.1 and request.target is None
