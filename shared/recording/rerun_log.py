@@ -8,6 +8,8 @@ Entity paths (``{src}/{stream}`` is ``robot/ares`` or ``mocap/<name>``):
 | ``/joints/{src}/{stream}/{primitive}`` | time series of the DOFs that primitive uses (one line per DOF) |
 | ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1], one lane per primitive and stream |
 | ``/world/{src}/{stream}/prediction/{primitive}`` | the effector's predicted path (from Prediction messages) |
+| ``/world/{src}/{stream}/prediction/{primitive}/end`` | the effector's predicted end position (a point; larger once final) |
+| ``/world/{src}/{stream}/observed/{primitive}`` | the effector's observed path since the predicted movement began |
 | ``/log/events/{robot}``, ``/log/decisions/…``, ``/log/errors``, ``/log/services``, ``/log/raw`` | text logs |
 
 Timelines: ``wall_time`` (receive time) on everything; ``sim_time`` for the robot's messages
@@ -113,6 +115,32 @@ def predicted_path(robot, q0: np.ndarray | None, dofs: Sequence[str], positions:
     return points
 
 
+PREDICTED_COLOR = (255, 150, 0)
+OBSERVED_COLOR = (40, 160, 255)
+
+
+def log_predicted_path(rec: rr.RecordingStream, path: str, points: np.ndarray) -> None:
+    rec.log(path, rr.LineStrips3D([points], radii=0.006, colors=[PREDICTED_COLOR]))
+
+
+def log_predicted_end(rec: rr.RecordingStream, path: str, point: Sequence[float], final: bool) -> None:
+    rec.log(path, rr.Points3D([point], radii=0.03 if final else 0.02, colors=[PREDICTED_COLOR]))
+
+
+def log_observed_path(rec: rr.RecordingStream, path: str, points: Sequence[np.ndarray]) -> None:
+    rec.log(path, rr.LineStrips3D([np.asarray(points)], radii=0.004, colors=[OBSERVED_COLOR]))
+
+
+class _Track:
+    """What the logger keeps of one stream's predicted movement: to draw the observed path beside it."""
+
+    __slots__ = ("movement", "start", "end", "effector", "points")
+
+    def __init__(self, movement: int, start: float, end: float, effector: str) -> None:
+        self.movement, self.start, self.end, self.effector = movement, start, end, effector
+        self.points: list[np.ndarray] = []
+
+
 class _Series:
     """Rows of one scalar entity waiting to go out in one ``send_columns`` call (one log call per
     row costs ~100 µs; a batch of 64 rows costs about the same as one row)."""
@@ -159,6 +187,7 @@ class RerunLogger:
         self.prediction_period = 1.0 / prediction_hz if prediction_hz > 0 else 0.0
         self._last_q: dict[str, np.ndarray] = {}
         self._last_prediction: dict[str, float] = {}
+        self._tracks: dict[tuple[str, str], _Track] = {}  # (stream base, primitive) -> the movement being predicted
         self.batch_rows = batch_rows
         self.batch_seconds = batch_seconds
         self._series: dict[str, _Series] = {}
@@ -264,22 +293,45 @@ class RerunLogger:
 
     def _prediction(self, p: Prediction, log_ns: int) -> bool:
         """The effector's predicted path (forward kinematics of the predicted angles) as a 3D line
-        beside the stream's robot, at most ``prediction_hz`` per primitive and stream."""
-        effector = self.effectors.get(p.primitive)
+        and its predicted end as a point, beside the stream's robot, at most ``prediction_hz`` per
+        primitive and stream (a final prediction always); the observed path is drawn from the
+        stream's poses (see :meth:`_observed`)."""
+        effector = self.effectors.get(p.primitive) or p.effector
         if self.geoms is None or effector is None or not p.positions:
             return False
         base = f"{p.source}/{p.stream}"
+        track = self._tracks.get((base, p.primitive))
+        start = p.start_time if p.start_time is not None else p.stamp
+        end = start + (p.duration_s or 0.0)
+        if track is None or track.movement != p.movement:
+            track = self._tracks[(base, p.primitive)] = _Track(p.movement, start, end, effector)
+        track.start, track.end = start, end
         path = f"world/{base}/prediction/{p.primitive}"
         last = self._last_prediction.get(path)
-        if last is not None and 0 <= p.stamp - last < self.prediction_period:
+        if not p.final and last is not None and 0 <= p.stamp - last < self.prediction_period:
             return False
         points = predicted_path(self.geoms.robot, self._last_q.get(base), p.dofs, p.positions, effector)
         if points is None:
             return False
         self._time(log_ns, p.source, p.stamp)
-        self.rec.log(path, rr.LineStrips3D([points], radii=0.006, colors=[(255, 150, 0)]))
+        log_predicted_path(self.rec, path, points)
+        if p.end_position is not None:
+            log_predicted_end(self.rec, f"{path}/end", p.end_position, p.final)
         self._last_prediction[path] = p.stamp
         return True
+
+    def _observed(self, base: str, stamp: float, q: np.ndarray) -> None:
+        """Extend the observed effector path of every movement of this stream being predicted
+        (the pose was just computed for drawing, so the site position costs no extra kinematics)."""
+        for (b, primitive), track in self._tracks.items():
+            if b != base or not (track.start - 0.05 <= stamp <= track.end + 0.1):
+                continue
+            try:
+                track.points.append(self.geoms.robot.site_position(track.effector, q))
+            except KeyError:
+                continue
+            if len(track.points) >= 2:
+                log_observed_path(self.rec, f"world/{base}/observed/{primitive}", track.points)
 
     def _joint_state(self, topic: str, js: JointState, log_ns: int) -> None:
         src, stream = topic.split("/")[:2]
@@ -295,6 +347,8 @@ class RerunLogger:
                 self.geoms.log(self.rec, f"world/{base}", js.names, js.positions)
                 self._last_pose[base] = js.stamp
                 self._last_q[base] = self.geoms.joint_vector(js.names, js.positions)
+                if self._tracks:
+                    self._observed(base, js.stamp, self._last_q[base])
         plots = self._plot_index.get(js.names)
         if plots is None:
             index = {n: i for i, n in enumerate(js.names)}

@@ -128,6 +128,44 @@ def test_rrd_holds_the_expected_entities(tmp_path):
     assert expected <= paths, expected - paths
 
 
+def test_prediction_is_drawn_beside_the_observed_effector_path(tmp_path):
+    """A movement being predicted: its predicted path and end point, and the effector's observed
+    path from the stream's poses since the movement began, all in the .rrd."""
+    rrd = tmp_path / "p.rrd"
+    rec = open_recording(rrd=str(rrd))
+    logger = RerunLogger(rec, primitives={"jab": ["l_shoulder_x", "l_elbow_z"]}, robot_model=MODEL, robot_hz=0,
+                         effectors={"jab": "l_fist"})
+    dec = Decoder()
+    now = time.time_ns()
+
+    def frame(i: int) -> None:
+        pos = np.zeros(ares.DOF_COUNT)
+        pos[ares.DOF_NAMES.index("l_elbow_z")] = -0.05 * i
+        payload = encode_joint_state(JointState(ares.DOF_NAMES, pos, stamp=0.01 * i, seq=i, stream="copy"))
+        logger.log(dec.decode("mocap/copy/joint_states", payload, now), now + i)
+
+    for i in range(3):
+        frame(i)
+    for final in (False, True):
+        p = Prediction(source="mocap", stream="copy", primitive="jab", seq=2, stamp=0.02, params=[0.5, 0.1, 1.4],
+                       phase=0.2, residual_rad=0.01, dofs=["l_elbow_z"], times=[0.05, 0.1], positions=[[-0.25], [-0.5]],
+                       start_time=0.0, duration_s=0.1, effector="l_fist", end_position=[0.3, 0.5, 1.3], movement=1,
+                       final=final)
+        assert logger.log(dec.decode("prediction/mocap/copy/jab", encode_message(p), now), now) is None
+    before = logger.logged
+    for i in range(3, 8):
+        frame(i)
+    track = logger._tracks[("mocap/copy", "jab")]
+    assert len(track.points) >= 5 and np.linalg.norm(track.points[-1] - track.points[0]) > 0.01  # the fist moved
+    assert logger.logged > before
+    logger.flush(force=True)
+    rec.flush()
+    rec.disconnect()
+    paths = entity_paths(rrd)
+    assert {"/world/mocap/copy/prediction/jab", "/world/mocap/copy/prediction/jab/end",
+            "/world/mocap/copy/observed/jab"} <= paths, paths
+
+
 @pytest.mark.parametrize("bad", [{"rrd": None, "connect": None, "serve": False}])
 def test_open_recording_needs_a_sink(bad):
     with pytest.raises(ValueError, match="no Rerun sink"):
