@@ -17,7 +17,8 @@ So, per exemplar:
    the human's timing and shape, starting exactly at the robot's guard and ending at the IK end;
 3. samples are clipped into the joint limits and encoded with eqs. 1–6 (a small singular-value
    cutoff keeps the coefficients within ~1e4 instead of the exact fit's ~1e7); the adverbs are the robot's effector end
-   position (FK, the guard elsewhere); durations are the human's; the precondition is the guard.
+   position (FK, the guard elsewhere), the file's range their box widened by 3 cm; durations are
+   the human's; the precondition is the guard.
 
 Deterministic: same inputs, same file (``models/primitives/derive.py --check``).
 
@@ -43,6 +44,7 @@ SPINE_TWIST = tuple(f"{j}_z" for j in ares.SPINE)
 SAMPLES = 101
 RCOND = 1e-7  # a small singular-value cutoff (shared.rbf): fit MSE ≤ 1e-6 rad², coefficients ≤ ~1e4, not ~1e7
 ARM_PARTS = ("shoulder", "elbow", "wrist", "fingers")
+TARGET_MARGIN_M = 0.03  # the file's target range: the exemplars' box widened by this on every side
 
 
 @dataclass(frozen=True)
@@ -114,8 +116,11 @@ def derive_performable(human: Primitive, guard: Posture, robot, *, name: str | N
                                   source=f"derived from {human.name} exemplar {i} ({ex.source}): guard start, "
                                          f"IK end at the human's end position"))
     points = np.array([e.adverbs for e in exemplars])
-    adverbs = [Adverb(name=a.name, min=round(float(points[:, k].min()), 6), max=round(float(points[:, k].max()), 6),
-                      unit=a.unit) for k, a in enumerate(human.adverbs)]
+    # Requests may aim a little beyond the exemplars' box (the controller clips into it and refines
+    # with IK): the five punches of one clip span only 7 × 18 × 18 cm.
+    adverbs = [Adverb(name=a.name, min=round(float(points[:, k].min()) - TARGET_MARGIN_M, 6),
+                      max=round(float(points[:, k].max()) + TARGET_MARGIN_M, 6), unit=a.unit)
+               for k, a in enumerate(human.adverbs)]
     pre = Precondition(posture=guard.name, joints={d: round(float(q_guard[robot.dof_index(d)]), 9) for d in dofs},
                        tolerance_rad=guard.tolerance_rad)
     description = (f"{human.description} — for the robot: starts at the {guard.name}, ends where the human's "

@@ -59,6 +59,7 @@ class FitSettings:
     adverb_prior: float = 0.01  # weight of (p − box centre) per adverb unit (weak)
     adverb_margin: float = 0.1  # adverbs may leave the file's range by this fraction of its span
     start_margin_rad: float = 0.05  # a movement may begin this much further from the start posture than the precondition allows
+    adverb_body_tolerance_m: float = 0.05  # exemplar adverbs further than this from FK of their end angles: another body
     damping: float = 1e-3  # initial Levenberg–Marquardt damping
     end_offset: bool = True  # also fit a per-DOF end offset (ramped by s(φ)): deviations of the plan's end
     offset_prior: float = 2.0  # weight of the end offset per rad: ~ a prior of 2° against a few frames
@@ -143,6 +144,22 @@ class MovementModel:
         self.start_posture = starts.mean(axis=0)
         spread = float(np.abs(starts - self.start_posture).max())
         self.start_tolerance_rad = max(primitive.precondition.tolerance_rad, spread) + settings.start_margin_rad
+        # Where the effector ends: forward kinematics of the predicted end angles, unless the
+        # exemplars' adverbs (their measured end positions) disagree with FK of their own end angles
+        # on the rest posture — a primitive fitted on another body (the human punch: the human's
+        # trunk turned ~25° into it, which its arm-only DOFs do not hold): then its fitted target
+        # adverbs are the better end position.
+        self.adverb_end_mismatch_m = 0.0
+        if robot is not None and rest is not None and primitive.effector is not None and \
+                primitive.adverb_names == ["target_x", "target_y", "target_z"]:
+            index = robot.dof_indices(primitive.dofs)
+            mismatch = []
+            for i, ex in enumerate(primitive.exemplars):
+                q = np.asarray(rest, dtype=np.float64).copy()
+                q[index] = primitive.exemplar_trajectory(i, np.array([1.0]))[0]
+                mismatch.append(float(np.linalg.norm(robot.site_position(primitive.effector, q) - ex.adverbs)))
+            self.adverb_end_mismatch_m = max(mismatch)
+        self.end_from_adverbs = self.adverb_end_mismatch_m > settings.adverb_body_tolerance_m
         free = [a for a in range(s) if kinds[a] != kernels.KIND_FIXED] + [s, s + 1]
         self._offsets = j if settings.end_offset else 0
         free += list(range(s + 2, s + 2 + self._offsets))

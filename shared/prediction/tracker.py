@@ -17,8 +17,14 @@ Per stream and primitive a *track* goes idle → tracking → cooldown → idle:
 * **end** — once a frame is ``settle_s`` past the predicted end: a final fit over the frames up to
   then, published with ``final=True``; or the track is *dropped* (nothing more published) when its
   RMS residual exceeds ``max_rms_deg`` or it runs longer than ``max_track_s``.
-* **cooldown** — no new track for that primitive until its DOFs are still again (the return to
-  the guard after a strike moves the same DOFs and would otherwise look like a new movement).
+* **cooldown** — no new track for that primitive until its DOFs are back near its start posture
+  (the return to the guard after a strike moves the same DOFs and would otherwise look like a
+  new movement; a human boxer never stands still, so stillness is not the test).
+
+The predicted end position is forward kinematics of the predicted end angles with the stream's
+newest posture outside the primitive's DOFs — or, for a primitive fitted on another body whose
+exemplars' adverbs disagree with that (:attr:`MovementModel.end_from_adverbs`, the human punch),
+its fitted target adverbs.
 
 A recognizer that estimates mixing parameters can pass them with its result
 (:meth:`Predictor.on_recognition` ``mixing=``): they join the first fit's search as a candidate.
@@ -221,8 +227,8 @@ class Predictor:
                 message = self._update(source, stream, record, plan, track, seq, stamp)
                 if message is not None:
                     out.append(message)
-            elif not self._moving(record, plan, stamp):  # cooldown ends when the DOFs are still
-                track.state = IDLE
+            elif plan.model.starts_near(record.buffer.values[record.buffer.n - 1, plan.columns]):
+                track.state = IDLE  # cooldown ends back at the start posture (a human never stands quite still)
         return out
 
     # ------------------------------------------------------------------ track steps
@@ -314,7 +320,9 @@ class Predictor:
         times = np.linspace(stamp, end, n + 1)[1:] if end > stamp and not final else np.array([end])
         positions = plan.model.angles(fit, times)
         end_position = None
-        if self.robot is not None and plan.effector is not None:
+        if plan.model.end_from_adverbs:  # fitted on another body: its target adverbs say where it ends
+            end_position = fit.params.tolist()
+        elif self.robot is not None and plan.effector is not None:
             q = record.last_q.copy()
             q[plan.full] = positions[-1]
             end_position = self.robot.site_position(plan.effector, q).tolist()
