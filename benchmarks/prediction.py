@@ -50,7 +50,7 @@ from shared import ares  # noqa: E402
 from shared.codec import JointState, encode_joint_state, encode_message  # noqa: E402
 from shared.control.lockstep import LockstepRobot  # noqa: E402
 from shared.messages import PerformRequest, Prediction  # noqa: E402
-from shared.prediction.imitation import ImitationPlanner  # noqa: E402
+from shared.prediction.imitation import ImitationPlanner, PrimitiveRanges  # noqa: E402
 from shared.primitive import PRIMITIVES_DIR, Primitive  # noqa: E402
 from shared.recognition.recognizer import make_recognizer, select_columns  # noqa: E402
 from shared.robot import Robot  # noqa: E402
@@ -182,7 +182,7 @@ def robot_figures(robot, done, messages, primitives, kin: Robot) -> tuple[dict, 
 def imitate(messages: list[Prediction], primitives_for_copy: list[str]) -> tuple[LockstepRobot, list]:
     """The imitator's planner over the stream's predictions (in order); every chosen request is
     performed by a second robot. Returns the copy robot and (choice, reply) pairs."""
-    planner = ImitationPlanner()
+    planner = ImitationPlanner(ranges=PrimitiveRanges())
     copy = LockstepRobot(build_controller(ControllerConfig(primitives=primitives_for_copy)))
     copy.run_until_idle()
     choices = []

@@ -19,12 +19,14 @@ import queue
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from shared import keys
 from shared.codec import CodecError, decode_message
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.messages import Prediction
-from shared.prediction.imitation import BY, ImitationPlanner, ImitationSettings
+from shared.primitive import PRIMITIVES_DIR
+from shared.prediction.imitation import BY, ImitationPlanner, ImitationSettings, PrimitiveRanges
 from shared.service import Service
 from services.perform.main import perform
 
@@ -43,6 +45,8 @@ class ImitatorConfig(ServiceConfig):
     min_duration_s: float = field(default=ImitationSettings.min_duration_s, metadata={"help": "shortest duration asked for"})
     max_duration_s: float = field(default=ImitationSettings.max_duration_s, metadata={"help": "longest duration asked for"})
     perform_timeout_s: float = field(default=5.0, metadata={"help": "how long to wait for the controller's reply"})
+    primitives_dir: str = field(default=str(PRIMITIVES_DIR), metadata={
+        "help": "the controller's primitive files: targets just outside a primitive's range are clipped into it"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -136,4 +140,5 @@ class ImitatorService(Service):
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(ImitatorConfig, argv, prog="ares imitate")
-    return ImitatorService(cfg, ImitationPlanner(cfg.settings())).run()
+    planner = ImitationPlanner(cfg.settings(), PrimitiveRanges(Path(cfg.primitives_dir)))
+    return ImitatorService(cfg, planner).run()

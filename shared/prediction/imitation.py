@@ -14,7 +14,10 @@ included), which the controller reaches through the primitive's adverbs (its tar
 its IK refinement. ``by="params"``: the fitted adverbs as mixing parameters (pure interpolation;
 an adverb axis the exemplars do not span then has no effect; a primitive seen on a human has the
 human's adverb box, not the robot's). Either way the duration is the fitted one, clipped to what
-the controller accepts.
+the controller accepts, and a target or parameters just outside the performed primitive's range
+(its file's adverb min/max, when ``ranges`` are given) are clipped into it: the robot then does
+the nearest movement it can (an end seen 1 cm beyond the range, from the physics, is no reason
+to refuse).
 
 Usage::
 
@@ -27,11 +30,14 @@ Usage::
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from shared.messages import PerformRequest, Prediction
+from shared.primitive import PRIMITIVES_DIR, Primitive, PrimitiveFileError, resolve_primitive
 
 BY = ("target", "params")
 
@@ -82,8 +88,11 @@ def _overlap(a: tuple[float, float], b: tuple[float, float]) -> bool:
 class ImitationPlanner:
     """Groups final predictions per movement and builds the request for the best; see the module docstring."""
 
-    def __init__(self, settings: ImitationSettings = ImitationSettings()) -> None:
+    def __init__(self, settings: ImitationSettings = ImitationSettings(),
+                 ranges: Callable[[str], np.ndarray | None] | None = None) -> None:
+        """``ranges(primitive)`` → (S, 2) [min, max] of the adverbs the robot accepts, or None."""
         self.settings = settings
+        self.ranges = ranges
         self._groups: list[_Group] = []
         self._done: list[tuple[float, float]] = []  # spans already imitated (late finals of them are ignored)
         self._count = 0
@@ -137,8 +146,33 @@ class ImitationPlanner:
         self._count += 1
         rid = f"{st.id_prefix}-{p.source}-{p.stream}-{p.movement}-{self._count}"[:128]
         if st.by == "params":
-            return PerformRequest(primitive=p.primitive, params=list(p.params), duration_s=duration, id=rid)
+            return PerformRequest(primitive=p.primitive, params=self._clip(p.primitive, p.params), duration_s=duration,
+                                  id=rid)
         if p.end_position is None:
             raise ValueError(f"prediction of {p.primitive} has no predicted end position (no effector): "
                              "imitate it by params")
-        return PerformRequest(primitive=p.primitive, target=list(p.end_position), duration_s=duration, id=rid)
+        return PerformRequest(primitive=p.primitive, target=self._clip(p.primitive, p.end_position),
+                              duration_s=duration, id=rid)
+
+    def _clip(self, primitive: str, values: list[float]) -> list[float]:
+        box = self.ranges(primitive) if self.ranges is not None else None
+        if box is None or box.shape != (len(values), 2):
+            return [float(v) for v in values]
+        return [float(v) for v in np.clip(values, box[:, 0], box[:, 1])]
+
+
+class PrimitiveRanges:
+    """``ranges`` for the planner: each primitive's adverb range from its file in ``directory``
+    (the controller's), read when first asked; None for a primitive without a file there."""
+
+    def __init__(self, directory: Path = PRIMITIVES_DIR) -> None:
+        self.directory = Path(directory)
+        self._ranges: dict[str, np.ndarray | None] = {}
+
+    def __call__(self, name: str) -> np.ndarray | None:
+        if name not in self._ranges:
+            try:
+                self._ranges[name] = Primitive.load(resolve_primitive(name, self.directory)).adverb_ranges
+            except PrimitiveFileError:
+                self._ranges[name] = None  # not clipped: the controller's reply will say what is wrong
+        return self._ranges[name]

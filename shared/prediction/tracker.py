@@ -16,7 +16,9 @@ Per stream and primitive a *track* goes idle → tracking → cooldown → idle:
   end position by forward kinematics (the stream's newest posture outside the primitive's DOFs).
 * **end** — once a frame is ``settle_s`` past the predicted end: a final fit over the frames up to
   then, published with ``final=True``; or the track is *dropped* (nothing more published) when its
-  RMS residual exceeds ``max_rms_deg`` or it runs longer than ``max_track_s``.
+  RMS residual exceeds ``max_rms_deg``, its movement runs longer than ``max_track_s``, or the fit
+  still puts its start in the future ``max_wait_s`` after the onset (a twitch at the start
+  posture; nothing is published while the fit says the movement has not begun).
 * **cooldown** — no new track for that primitive until its DOFs are back near its start posture
   (the return to the guard after a strike moves the same DOFs and would otherwise look like a
   new movement; a human boxer never stands still, so stillness is not the test).
@@ -62,7 +64,8 @@ class TrackSettings:
     recognition_window_s: float = 0.15  # a yes decision at most this old (stream time) lets a track start
     settle_s: float = 0.02  # the final fit waits this long past the predicted end
     max_rms_deg: float = 4.0  # a track fitting worse than this is dropped
-    max_track_s: float = 3.5  # a track longer than this is dropped
+    max_track_s: float = 3.5  # a movement longer than this (from its fitted start) is dropped
+    max_wait_s: float = 1.0  # a track whose movement has not begun this long after its onset is dropped
     future_samples: int = 8  # predicted times from the newest frame to the predicted end (inclusive)
     buffer_s: float = 4.0  # frames kept per stream (≥ max_track_s + pre_s)
     max_buffer_frames: int = 8192
@@ -297,8 +300,14 @@ class Predictor:
             self.counters["fit_errors"] += 1
             return self._drop(track)
         track.fit = fit
-        if fit.rms_rad > self._max_rms or stamp - track.onset > st.max_track_s:
+        if fit.rms_rad > self._max_rms or stamp - fit.start > st.max_track_s:
             return self._drop(track)
+        if fit.start >= stamp - 1e-9:  # the fit says the movement has not begun: a small twitch at the start
+            if stamp - track.onset > st.max_wait_s:
+                return self._drop(track)
+            # slide the window with it, so that waiting costs no more than a few frames at rest
+            track.window_start = max(track.window_start, stamp - st.pre_s)
+            return None
         if final and stamp < fit.end_time + st.settle_s:
             final = False  # the refit moved the end later: keep following
         message = self._emit(source, stream, record, plan, track, seq, stamp, t0, final=final)

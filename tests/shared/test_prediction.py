@@ -14,7 +14,7 @@ from shared.control.lockstep import LockstepRobot
 from shared.control.posture import Posture
 from shared.control.primitive_module import PrimitiveModule
 from shared.messages import PerformRequest, Prediction
-from shared.prediction.imitation import ImitationPlanner, ImitationSettings
+from shared.prediction.imitation import ImitationPlanner, ImitationSettings, PrimitiveRanges
 from shared.prediction.model import FitSettings, MovementFit, MovementModel, PredictionError
 from shared.prediction.tracker import Predictor
 from shared.primitive import PRIMITIVES_DIR, Primitive
@@ -263,3 +263,10 @@ def test_imitation_takes_the_best_fit_of_a_movement_and_aims_at_its_end():
     by_params.add(_final("jab", 0.4, 5.0, duration=0.05), now=0.0)
     request = by_params.due(now=0.0)[0].request
     assert request.params == [0.56, 0.1, 1.4] and request.duration_s == 0.1 and request.target is None
+    # an end seen just outside the performed primitive's range is clipped into it (the file's range)
+    ranges = PrimitiveRanges()
+    clipped = ImitationPlanner(ImitationSettings(grace_s=0.0), ranges)
+    box = ranges("jab")
+    clipped.add(_final("jab", 0.4, 7.0, end=(box[0, 1] + 0.01, 0.15, box[2, 0] - 0.005)), now=0.0)
+    assert clipped.due(now=0.0)[0].request.target == [box[0, 1], 0.15, box[2, 0]]
+    assert ranges("no_such_primitive") is None
