@@ -318,7 +318,7 @@ def fit(blob, coeffs, corr, kinds, base, centers, inv_sigma, times, frames, thet
             g[:] = g2
             cost, data = cost2, data2
             mu = max(mu / 3.0, 1e-9)
-            if gain < 1e-7:
+            if gain < 1e-5:  # converged for this frame (the next frame refines further)
                 break
         else:
             mu *= 4.0

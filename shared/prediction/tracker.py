@@ -140,6 +140,7 @@ class _Plan:
     columns: np.ndarray  # into the buffered columns
     full: np.ndarray  # into shared.ares.DOF_NAMES
     effector: str | None
+    dof_list: list[str]
 
 
 class Predictor:
@@ -164,8 +165,11 @@ class Predictor:
             raise ValueError(f"primitive DOFs {unknown[:5]} are not Ares DOFs")
         self._full_columns = np.array([full[d] for d in self.columns], dtype=np.intp)
         self._plans = {name: _Plan(m, np.array([col[d] for d in m.dofs], dtype=np.intp),
-                                   np.array([full[d] for d in m.dofs], dtype=np.intp), m.primitive.effector)
+                                   np.array([full[d] for d in m.dofs], dtype=np.intp), m.primitive.effector,
+                                   list(m.dofs))
                        for name, m in models.items()}
+        n = settings.future_samples
+        self._fractions = np.arange(1, n + 1) / n  # of the way from the newest frame to the predicted end
         self.streams: dict[tuple[str, str], StreamRecord] = {}
         # Cost of each update (fit, trajectory, forward kinematics, message): wall and this thread's CPU time.
         self.update_costs_us: deque[float] = deque(maxlen=settings.cost_window)
@@ -285,7 +289,13 @@ class Predictor:
         track.state = TRACKING
         track.movement += 1
         self.counters["tracks_started"] += 1
-        return self._emit(source, stream, record, plan, track, seq, stamp, t0, final=False)
+        if track.fit.start >= stamp - 1e-9:
+            return None  # the fit says the movement has not begun yet (see _update)
+        try:
+            return self._emit(source, stream, record, plan, track, seq, stamp, t0, final=False)
+        except PredictionError:
+            self.counters["fit_errors"] += 1
+            return self._drop(track)
 
     def _update(self, source, stream, record, plan, track, seq, stamp) -> Prediction | None:
         st = self.settings
@@ -310,7 +320,11 @@ class Predictor:
             return None
         if final and stamp < fit.end_time + st.settle_s:
             final = False  # the refit moved the end later: keep following
-        message = self._emit(source, stream, record, plan, track, seq, stamp, t0, final=final)
+        try:
+            message = self._emit(source, stream, record, plan, track, seq, stamp, t0, final=final)
+        except PredictionError:
+            self.counters["fit_errors"] += 1
+            return self._drop(track)
         if final:
             track.state = COOLDOWN
             self.counters["finals"] += 1
@@ -325,22 +339,27 @@ class Predictor:
     def _emit(self, source, stream, record, plan, track, seq, stamp, t0: tuple[float, float], final: bool) -> Prediction:
         fit = track.fit
         end = fit.end_time
-        n = self.settings.future_samples
-        times = np.linspace(stamp, end, n + 1)[1:] if end > stamp and not final else np.array([end])
+        times = stamp + (end - stamp) * self._fractions if end > stamp and not final else np.array([end])
         positions = plan.model.angles(fit, times)
         end_position = None
         if plan.model.end_from_adverbs:  # fitted on another body: its target adverbs say where it ends
-            end_position = fit.params.tolist()
+            end_position = fit.params
         elif self.robot is not None and plan.effector is not None:
             q = record.last_q.copy()
             q[plan.full] = positions[-1]
-            end_position = self.robot.site_position(plan.effector, q).tolist()
-        message = Prediction(
+            end_position = self.robot.site_position(plan.effector, q)
+        # Every number is checked here once (one sum per array), so the message can skip pydantic's
+        # per-field validation (~20 µs of the update); its consumers validate what they receive.
+        numbers = (fit.params.sum() + positions.sum() + times.sum() + fit.rms_rad + fit.start + fit.duration
+                   + (0.0 if end_position is None else float(np.sum(end_position))))
+        if not math.isfinite(numbers):
+            raise PredictionError(f"{source}/{stream} {plan.model.name}: non-finite fit, not published")
+        message = Prediction.model_construct(
             source=source, stream=stream, primitive=plan.model.name, seq=int(seq), stamp=stamp,
-            params=fit.params.tolist(), phase=fit.phase(stamp), residual_rad=fit.rms_rad, dofs=list(plan.model.dofs),
+            params=fit.params.tolist(), phase=fit.phase(stamp), residual_rad=fit.rms_rad, dofs=list(plan.dof_list),
             times=times.tolist(), positions=positions.tolist(), start_time=fit.start, duration_s=fit.duration,
-            effector=plan.effector, end_position=end_position, frames=fit.frames, movement=track.movement,
-            final=final)
+            effector=plan.effector, end_position=None if end_position is None else np.asarray(end_position).tolist(),
+            frames=fit.frames, movement=track.movement, final=final)
         self.counters["predictions"] += 1
         self.update_costs_us.append((time.perf_counter() - t0[0]) * 1e6)
         self.update_cpu_us.append((time.thread_time() - t0[1]) * 1e6)
