@@ -1,34 +1,54 @@
 """Benchmark of prediction and imitation (issue 15) on the robot's physical movements and on human punches.
 
-1. **Robot movements** (``--movements``, half by mixing parameters uniform in the box the exemplars
-   span, half by target uniform in the file's range, which includes the strike depth the
-   exemplars do not span; durations uniform in [0.3, 0.8] s; 0.1–0.5 s at the guard between):
-   performed with physics on by the simulator's physics and the controller stepped in lockstep in
-   this process (``shared.control.lockstep``; issue 16's bus dataset generator is not on main yet).
+1. **Robot movements**: half by mixing parameters uniform in the box the exemplars span, half by
+   target uniform in the file's range (which includes the strike depth the exemplars do not span);
+   durations uniform in [0.3, 0.8] s; 0.1–0.5 s at the guard between. Performed with physics on by
+   the simulator's physics and the controller stepped in lockstep in this process
+   (``shared.control.lockstep``; issue 16's bus dataset generator is not on main yet).
 2. **Recognition** by the §V classifiers (``make_recognizer("paper", n=2)``), whose yes decisions
-   start the predictor's tracks, frame by frame in stream order, as on the bus.
+   start the predictor's tracks, frame by frame in stream order (a result follows its frame).
 3. **Prediction** by the service's own objects (``services.predictor.main.build_predictor``), each
-   frame through the service's handler path: decode the binary frame, update, encode the messages.
-   * ``end_error_cm``: at 25 / 50 / 75 % of each movement (its started/finished events), the
-     distance between the effector end position of the newest prediction of the true primitive
-     and where the effector really ended (FK of the simulated state at ``finished``); median
-     over movements (a movement with no prediction yet counts in ``predicted_fraction``);
-   * ``param_error``: the final fit against what the controller did: interpolated adverbs vs the
-     reply's params, depth vs the requested target's (target requests), duration and start vs
-     the events;
-   * ``update_us``: median wall time of one update (fit, trajectory, FK, message and its JSON);
-     ``update_cpu_us`` its CPU time; ``update_us_p99`` (track starts: the coarse search);
-4. **Imitation**: the imitator's planner on the final predictions; every chosen request is
-   performed by a second lockstep robot; ``imitation_end_error_cm_median``: the effector's end in
-   the copy against the original's.
-5. **Human punches** (``--punch-clip``, Bandai-Namco right straight punches, if the file is
-   there): the replayed clip (30 fps, as ``ares replay`` publishes it), the human-fitted punch's
-   classifier and prediction, imitation with the robot's punch (``models/primitives/punch.json``);
-   reported: punches predicted and imitated, and the robot's fist path against the retargeted
-   human's (time-normalized over each movement; the ends too). No ground-truth adverbs there.
+   frame through the service's handler path: binary decode, update, JSON encode of the messages.
+4. **Imitation**: the imitator's planner on the final predictions (the grace period on the stream
+   clock); every chosen request is performed by a second lockstep robot.
+5. **Human punches** (the Bandai-Namco right straight punches, ``$ARES_MOCAP_DIR`` or
+   ``../shared/mocap``): the clip as ``ares replay`` publishes it (30 fps), the human-fitted
+   punch's classifier and prediction, imitation with the robot's punch (``models/primitives/punch.json``).
 
-Run: ``.venv/bin/python benchmarks/prediction.py [--movements 120] [--quick]``  (last line: one JSON object)
-Targets: end_error_cm 50 % ≤ 3, 75 % ≤ 1; imitation_end_error_cm_median ≤ 2; update_us ≤ 200.
+Keys of the JSON object (the last line printed):
+
+* ``benchmark``: "prediction"; ``quick``: true for ``--quick`` (10 movements: a smoke test).
+* ``movements``: robot movements performed; ``movements_by``: how many by ``params`` and by ``target``.
+* ``generator``, ``recognizer``: what made the movements and what recognized them.
+* ``end_error_cm``: at ``25``, ``50`` and ``75`` % of each movement (its started/finished events),
+  the distance between the effector end position of the newest prediction of the true primitive
+  and where the effector really ended (FK of the simulated state at ``finished``), median over
+  movements; ``end_error_cm_p90`` the 90th percentile.
+* ``predicted_fraction``: per progress, the fraction of movements that had a prediction by then.
+* ``param_error``: the final fit against what the controller did: ``adverbs_m_median`` and
+  ``adverbs_m_p90`` (max |Δ| over the interpolated adverbs y, z against the reply's params),
+  ``depth_m_median`` (x against the requested target, target requests), ``duration_s_median`` and
+  ``start_s_median`` (against the events), ``movements_without_final``, ``what``.
+* ``imitation_end_error_cm_median``: the effector's end in the copy against the original's, median.
+* ``imitation``: ``copies``, ``of_movements``, ``right_primitive`` (copies of the true primitive),
+  ``end_error_cm_p90``, ``not_imitated``, ``rejected``, ``not_a_performed_movement``.
+* ``update_us``: median wall time of one update on the service's path (a frame's decode, the fit,
+  the trajectory, FK, the messages and their JSON, shared among the updates of that frame);
+  ``update_us_p99``; ``update_cpu_us`` its median CPU time (this thread); ``track_start_us_median``
+  the first update of a track (the coarse search); ``updates``: how many.
+* ``human_punch``: ``clip``, ``fps``, ``punches_in_clip``, ``movements_predicted_to_the_end``,
+  ``imitated``, ``not_imitated``, ``rejected`` (reasons), ``fist_path_distance_cm_mean`` (robot
+  punch vs the retargeted human's fist, both time-normalized over the movement: human by its fitted
+  start and duration, robot from started to finished), ``fist_end_distance_cm_median``,
+  ``fist_end_relative_to_shoulder_cm_median``, ``robot_short_of_its_target_cm_median`` (the
+  robot's fist at ``finished`` against the target it was asked for), ``end_error_cm_at_50_percent_median``
+  (the prediction at half of each true punch against its end; optimistic: the primitive was
+  fitted on these punches), ``update_us``, ``what``; or ``skipped`` without the clip.
+* ``load_average_1min``: ``before`` and ``after``; ``wall_s``: ``generate`` and ``total``.
+* ``targets``, ``met``: ``end_error_cm_50`` ≤ 3, ``end_error_cm_75`` ≤ 1,
+  ``imitation_end_error_cm_median`` ≤ 2, ``update_us`` ≤ 200.
+
+Run: ``.venv/bin/python benchmarks/prediction.py [--movements 120] [--quick]``
 """
 
 from __future__ import annotations
@@ -50,6 +70,7 @@ from shared import ares  # noqa: E402
 from shared.codec import JointState, encode_joint_state, encode_message  # noqa: E402
 from shared.control.lockstep import LockstepRobot  # noqa: E402
 from shared.messages import PerformRequest, Prediction  # noqa: E402
+from shared.mocap import mocap_dir  # noqa: E402
 from shared.prediction.imitation import ImitationPlanner, PrimitiveRanges  # noqa: E402
 from shared.primitive import PRIMITIVES_DIR, Primitive  # noqa: E402
 from shared.recognition.recognizer import make_recognizer, select_columns  # noqa: E402
@@ -61,7 +82,7 @@ from services.predictor.main import PredictorConfig, build_predictor  # noqa: E4
 NAMES = ("jab", "hook", "elbow", "shield", "uppercut")
 RATE = 100.0
 PROGRESS = (25, 50, 75)
-PUNCH_CLIP = REPO.parent / "shared" / "mocap" / "bandai-namco-1" / "dataset-1_punch_normal_002.bvh"
+PUNCH_CLIP = "bandai-namco-1/dataset-1_punch_normal_002.bvh"
 HUMAN_PUNCH = PRIMITIVES_DIR / "segments" / "punch.primitive.json"
 TARGETS = {"end_error_cm_50": 3.0, "end_error_cm_75": 1.0, "imitation_end_error_cm_median": 2.0, "update_us": 200.0}
 
@@ -292,11 +313,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--movements", type=int, default=120)
     parser.add_argument("--seed", type=int, default=20261215)
-    parser.add_argument("--quick", action="store_true", help="30 movements")
-    parser.add_argument("--punch-clip", type=Path, default=PUNCH_CLIP)
+    parser.add_argument("--quick", action="store_true", help="10 movements (a smoke test)")
+    parser.add_argument("--punch-clip", type=Path, default=None, help=f"default: the mocap folder's {PUNCH_CLIP}")
     parser.add_argument("--punch-resample-hz", type=float, default=None, help="resample the punch clip (default: its 30 fps)")
     args = parser.parse_args()
-    count = 30 if args.quick else args.movements
+    count = 10 if args.quick else args.movements
+    clip = args.punch_clip or mocap_dir() / PUNCH_CLIP
     load_before = os.getloadavg()
     t_start = time.perf_counter()
     kin = Robot.load()
@@ -309,11 +331,11 @@ def main() -> int:
     figures, truth = robot_figures(robot, done, messages, primitives, kin)
     copy, performed = imitate(messages, list(NAMES))
     figures.update(imitation_figures(copy, performed, truth, primitives, kin))
-    human = human_punches(args.punch_clip, kin, args.punch_resample_hz) if args.punch_clip.is_file() else \
-        {"skipped": f"{args.punch_clip} not found"}
+    human = human_punches(clip, kin, args.punch_resample_hz) if clip.is_file() else {"skipped": f"{clip} not found"}
     update = float(np.median(wall))
     result = {
         "benchmark": "prediction",
+        "quick": bool(args.quick),
         "movements": count,
         "movements_by": {"params": (count + 1) // 2, "target": count // 2},
         "generator": "in-process lockstep (shared.control.lockstep: MuJoCo physics + the controller, no bus)",

@@ -39,14 +39,14 @@ def reject_constant(name: str):
 
 
 def test_every_benchmark_is_covered():
-    assert set(BENCHMARKS) == {"classifier_service", "controller", "core", "fit_regularization", "mocap", "recognition",
-                               "recorder", "simulator"}
+    assert set(BENCHMARKS) == {"classifier_service", "controller", "core", "fit_regularization", "mocap", "prediction",
+                               "recognition", "recorder", "simulator"}
 
 
 @pytest.mark.parametrize("name", BENCHMARKS)
 def test_quick_run_prints_the_documented_json(name):
     script = REPO / "benchmarks" / f"{name}.py"
-    if name == "mocap":
+    if name in ("mocap", "prediction"):
         mocap_path()  # a clear failure if the mocap folder is missing
     proc = subprocess.run([sys.executable, str(script), "--quick"], cwd=REPO, capture_output=True, text=True,
                           timeout=240)
