@@ -264,19 +264,36 @@ def _values_offset(blob: np.ndarray) -> int:
     return _HEADER + 3 * s + (s + 1) * n + n * n + n * s
 
 
-@numba.njit("int64(float64[::1], float64[::1], float64[::1])", cache=True, fastmath=_FAST)
-def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
-    """Cardinal weights of the exemplars at p into w. Returns 0 ok, 1 non-finite, 2 out of range."""
+@numba.njit(cache=True, inline="always")
+def _layout(blob: np.ndarray) -> tuple[int, int, int, int, int, int, int, int]:
+    """(n, s, and the offsets of lower, 1/scale, active, linear, radial, unit) in the packed blob."""
     n = int(blob[_H_N])
     s = int(blob[_H_S])
-    radius = blob[_H_RADIUS]
-    margin = blob[_H_MARGIN]
     o_lower = _HEADER
     o_inv = o_lower + s
     o_active = o_inv + s
     o_linear = o_active + s
     o_radial = o_linear + (s + 1) * n
     o_unit = o_radial + n * n
+    return n, s, o_lower, o_inv, o_active, o_linear, o_radial, o_unit
+
+
+@numba.njit(cache=True, inline="always", fastmath=_FAST)
+def _unit_distance(blob: np.ndarray, u: np.ndarray, j: int, s: int, o_unit: int, o_active: int) -> float:
+    """Distance in the rescaled adverb space from u to exemplar j over the active axes."""
+    d2 = 0.0
+    for a in range(s):
+        d = (u[a] - blob[o_unit + j * s + a]) * blob[o_active + a]
+        d2 += d * d
+    return np.sqrt(d2)
+
+
+@numba.njit("int64(float64[::1], float64[::1], float64[::1])", cache=True, fastmath=_FAST)
+def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
+    """Cardinal weights of the exemplars at p into w. Returns 0 ok, 1 non-finite, 2 out of range."""
+    n, s, o_lower, o_inv, o_active, o_linear, o_radial, o_unit = _layout(blob)
+    radius = blob[_H_RADIUS]
+    margin = blob[_H_MARGIN]
 
     u = np.empty(s)
     for a in range(s):
@@ -297,11 +314,7 @@ def _cardinal_weights(blob: np.ndarray, p: np.ndarray, w: np.ndarray) -> int:
         for i in range(n):
             w[i] += blob[row + i] * ua
     for j in range(n):
-        d2 = 0.0
-        for a in range(s):
-            d = (u[a] - blob[o_unit + j * s + a]) * blob[o_active + a]
-            d2 += d * d
-        r = np.sqrt(d2) / radius
+        r = _unit_distance(blob, u, j, s, o_unit, o_active) / radius
         if r < 1.0:
             q = 1.0 - r
             k = q * q * q * q * (4.0 * r + 1.0)
@@ -321,15 +334,8 @@ def cardinal_weights_jacobian(blob: np.ndarray, p: np.ndarray, w: np.ndarray, dw
     status = _cardinal_weights(blob, p, w)
     if status != 0:
         return status
-    n = int(blob[_H_N])
-    s = int(blob[_H_S])
+    n, s, o_lower, o_inv, o_active, o_linear, o_radial, o_unit = _layout(blob)
     radius = blob[_H_RADIUS]
-    o_lower = _HEADER
-    o_inv = o_lower + s
-    o_active = o_inv + s
-    o_linear = o_active + s
-    o_radial = o_linear + (s + 1) * n
-    o_unit = o_radial + n * n
     u = np.empty(s)
     for a in range(s):
         u[a] = (p[a] - blob[o_lower + a]) * blob[o_inv + a]
@@ -339,11 +345,7 @@ def cardinal_weights_jacobian(blob: np.ndarray, p: np.ndarray, w: np.ndarray, dw
             dw[i, a] = blob[row + i]
     inv_r2 = 1.0 / (radius * radius)
     for j in range(n):
-        d2 = 0.0
-        for a in range(s):
-            d = (u[a] - blob[o_unit + j * s + a]) * blob[o_active + a]
-            d2 += d * d
-        r = np.sqrt(d2) / radius
+        r = _unit_distance(blob, u, j, s, o_unit, o_active) / radius
         if r < 1.0:
             q = 1.0 - r
             scale = -20.0 * q * q * q * inv_r2

@@ -10,6 +10,7 @@ Usage::
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -55,3 +56,20 @@ def load_json_model(cls: type[M], path: str | Path, error: type[Exception],
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
     return parse_json_model(cls, text, str(path), error, extra)
+
+
+def write_or_check(files: dict[str, str], directory: Path, script: str, check: bool) -> int:
+    """A generating script's last step: write ``files`` (name → text) into ``directory``, or with
+    ``check`` only compare them with what is committed there. Returns the exit code (1: stale)."""
+    directory = Path(directory)
+    if check:
+        stale = [n for n, text in files.items() if not (directory / n).exists() or (directory / n).read_text() != text]
+        if stale:
+            print(f"stale: {', '.join(stale)}: run {script}", file=sys.stderr)
+            return 1
+        print(f"{', '.join(files)}: up to date")
+        return 0
+    for name, text in files.items():
+        (directory / name).write_text(text)
+        print(f"wrote {directory / name}")
+    return 0

@@ -20,6 +20,7 @@ if str(REPO) not in sys.path:  # run as a plain script from anywhere
     sys.path.insert(0, str(REPO))
 
 from shared.control.posture import Posture  # noqa: E402
+from shared.jsonmodel import write_or_check  # noqa: E402
 from shared.mocap.performable import derive_performable  # noqa: E402
 from shared.primitive import Primitive  # noqa: E402
 
@@ -41,17 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", type=Path, default=HERE)
     args = parser.parse_args(argv)
     files = {name: p.to_json() for name, p in build().items()}
-    if args.check:
-        stale = [n for n, text in files.items() if not (args.output / n).exists() or (args.output / n).read_text() != text]
-        if stale:
-            print(f"stale: {', '.join(stale)}: run models/primitives/derive.py", file=sys.stderr)
-            return 1
-        print("derived primitive files are up to date")
-        return 0
-    for name, text in files.items():
-        (args.output / name).write_text(text)
-        print(f"wrote {args.output / name}")
-    return 0
+    return write_or_check(files, args.output, "models/primitives/derive.py", args.check)
 
 
 if __name__ == "__main__":

@@ -118,20 +118,22 @@ def angles(C, V, kinds, base, theta, phi, centers, inv_sigma, b, db, out) -> Non
 
 
 @numba.njit(cache=True)
-def trajectory(blob, coeffs, corr, kinds, base, centers, inv_sigma, theta, times, out) -> int:
-    """Model angles (len(times), j) at stream times for parameters θ; returns the blend status."""
+def _scratch(coeffs, kinds):
+    """The blend's outputs and the basis buffers: C (j, K), V (S, j), dC (S, j, K), w (N,), dw (N, S), b, db (K,)."""
     n, j, k = coeffs.shape
     s = kinds.shape[0]
-    C = np.empty((j, k))
-    V = np.empty((s, j))
-    dC = np.empty((s, j, k))
-    w = np.empty(n)
-    dw = np.empty((n, s))
+    return (np.empty((j, k)), np.empty((s, j)), np.empty((s, j, k)), np.empty(n), np.empty((n, s)),
+            np.empty(k), np.empty(k))
+
+
+@numba.njit(cache=True)
+def trajectory(blob, coeffs, corr, kinds, base, centers, inv_sigma, theta, times, out) -> int:
+    """Model angles (len(times), j) at stream times for parameters θ; returns the blend status."""
+    s = kinds.shape[0]
+    C, V, dC, w, dw, b, db = _scratch(coeffs, kinds)
     status = blend(blob, coeffs, corr, kinds, theta[:s], C, V, dC, w, dw)
     if status != 0:
         return status
-    b = np.empty(k)
-    db = np.empty(k)
     t0, dur = theta[s], theta[s + 1]
     for m in range(times.shape[0]):
         phi = min(1.0, max(0.0, (times[m] - t0) / dur))
@@ -270,16 +272,10 @@ def fit(blob, coeffs, corr, kinds, base, centers, inv_sigma, times, frames, thet
     """Bounded Levenberg–Marquardt from θ (updated in place): at most ``max_iterations`` steps,
     each step projected into [lo, hi]. Writes cost, RMS residual (rad, data only), iterations and
     frames into ``stats``. Returns 0, or the status of a θ the model cannot evaluate."""
-    n, j, k = coeffs.shape
+    j, k = coeffs.shape[1], coeffs.shape[2]
     s = kinds.shape[0]
     nf = free.shape[0]
-    C = np.empty((j, k))
-    V = np.empty((s, j))
-    dC = np.empty((s, j, k))
-    w = np.empty(n)
-    dw = np.empty((n, s))
-    b = np.empty(k)
-    db = np.empty(k)
+    C, V, dC, w, dw, b, db = _scratch(coeffs, kinds)
     row = np.empty(nf)
     A = np.empty((nf, nf))
     g = np.empty(nf)
@@ -336,15 +332,9 @@ def fit(blob, coeffs, corr, kinds, base, centers, inv_sigma, times, frames, thet
 @numba.njit(cache=True)
 def costs(blob, coeffs, corr, kinds, base, centers, inv_sigma, times, frames, thetas, out) -> None:
     """Data cost Σ r² of each row of θ candidates (inf where the model cannot be evaluated)."""
-    n, j, k = coeffs.shape
+    j = coeffs.shape[1]
     s = kinds.shape[0]
-    C = np.empty((j, k))
-    V = np.empty((s, j))
-    dC = np.empty((s, j, k))
-    w = np.empty(n)
-    dw = np.empty((n, s))
-    b = np.empty(k)
-    db = np.empty(k)
+    C, V, dC, w, dw, b, db = _scratch(coeffs, kinds)
     y = np.empty(j)
     for r in range(thetas.shape[0]):
         theta = thetas[r]
