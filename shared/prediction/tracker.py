@@ -178,7 +178,6 @@ class Predictor:
                          "streams_refused": 0, "time_backwards": 0}
         self._threshold = math.radians(settings.move_threshold_deg)
         self._max_rms = math.radians(settings.max_rms_deg)
-        self._index_cache: dict[int, np.ndarray] = {}
 
     @property
     def primitives(self) -> tuple[str, ...]:
