@@ -1,34 +1,36 @@
 """Benchmark of prediction and imitation (issue 15) on the robot's physical movements and on human punches.
 
-1. **Robot movements**: half by mixing parameters uniform in the box the exemplars span, half by
-   target uniform in the file's range (which includes the strike depth the exemplars do not span);
-   durations uniform in [0.3, 0.8] s; 0.1–0.5 s at the guard between. Performed with physics on by
-   the simulator's physics and the controller stepped in lockstep in this process
-   (``shared.control.lockstep``; issue 16's bus dataset generator is not on main yet).
+1. **Robot movements**: the evaluation's ``ares`` dataset (``shared.evaluation``, issue 16): random
+   primitives, mixing parameters uniform in the box the exemplars span, durations uniform between
+   the primitive's shortest and longest exemplar, rests at the guard; ``ares controller`` and
+   ``ares sim --lockstep`` (physics on) over the bus, labelled from the controller's events, cached
+   under ``.cache/eval`` by content (``--seed``, ``--movements``).
 2. **Recognition** by the §V classifiers (``make_recognizer("paper", n=2)``), whose yes decisions
    start the predictor's tracks, frame by frame in stream order (a result follows its frame).
 3. **Prediction** by the service's own objects (``services.predictor.main.build_predictor``), each
    frame through the service's handler path: binary decode, update, JSON encode of the messages.
 4. **Imitation**: the imitator's planner on the final predictions (the grace period on the stream
-   clock); every chosen request is performed by a second lockstep robot.
+   clock); every chosen request is performed with physics on by the simulator's physics and the
+   controller stepped in lockstep in this process (``shared.control.lockstep``: the same semantics
+   as ``ares sim --lockstep``, a command acting from the tick after the state it answers).
 5. **Human punches** (the Bandai-Namco right straight punches, ``$ARES_MOCAP_DIR`` or
    ``../shared/mocap``): the clip as ``ares replay`` publishes it (30 fps), the human-fitted
    punch's classifier and prediction, imitation with the robot's punch (``models/primitives/punch.json``).
 
 Keys of the JSON object (the last line printed):
 
-* ``benchmark``: "prediction"; ``quick``: true for ``--quick`` (10 movements: a smoke test).
-* ``movements``: robot movements performed; ``movements_by``: how many by ``params`` and by ``target``.
-* ``generator``, ``recognizer``: what made the movements and what recognized them.
+* ``benchmark``: "prediction"; ``quick``: true for ``--quick`` (6 movements: a smoke test).
+* ``movements``: robot movements performed; ``generator``, ``recognizer``: what made the movements
+  (with the dataset's cache key) and what recognized them.
 * ``end_error_cm``: at ``25``, ``50`` and ``75`` % of each movement (its started/finished events),
   the distance between the effector end position of the newest prediction of the true primitive
   and where the effector really ended (FK of the simulated state at ``finished``), median over
   movements; ``end_error_cm_p90`` the 90th percentile.
 * ``predicted_fraction``: per progress, the fraction of movements that had a prediction by then.
 * ``param_error``: the final fit against what the controller did: ``adverbs_m_median`` and
-  ``adverbs_m_p90`` (max |Δ| over the interpolated adverbs y, z against the reply's params),
-  ``depth_m_median`` (x against the requested target, target requests), ``duration_s_median`` and
-  ``start_s_median`` (against the events), ``movements_without_final``, ``what``.
+  ``adverbs_m_p90`` (max |Δ| over the interpolated adverbs y, z against the requested params; the
+  exemplars span no depth, so x is the exemplars' one value), ``duration_s_median`` and
+  ``start_s_median`` (against the started/finished events), ``movements_without_final``, ``what``.
 * ``imitation_end_error_cm_median``: the effector's end in the copy against the original's, median.
 * ``imitation``: ``copies``, ``of_movements``, ``right_primitive`` (copies of the true primitive),
   ``end_error_cm_p90``, ``not_imitated``, ``rejected``, ``not_a_performed_movement``.
@@ -48,7 +50,7 @@ Keys of the JSON object (the last line printed):
 * ``targets``, ``met``: ``end_error_cm_50`` ≤ 3, ``end_error_cm_75`` ≤ 1,
   ``imitation_end_error_cm_median`` ≤ 2, ``update_us`` ≤ 200.
 
-Run: ``.venv/bin/python benchmarks/prediction.py [--movements 120] [--quick]``
+Run: ``.venv/bin/python benchmarks/prediction.py [--movements 120] [--seed 0] [--quick]``
 """
 
 from __future__ import annotations
@@ -88,30 +90,14 @@ TARGETS = {"end_error_cm_50": 3.0, "end_error_cm_75": 1.0, "imitation_end_error_
 
 
 # ------------------------------------------------------------------------------ 1. the robot moves
-def perform_movements(count: int, seed: int, primitives: dict[str, Primitive]):
-    """Random movements, performed with physics on; returns the robot and (request, reply) pairs."""
-    rng = np.random.default_rng(seed)
-    robot = LockstepRobot(build_controller(ControllerConfig()))
-    robot.run_until_idle()
-    done = []
-    for i in range(count):
-        name = NAMES[int(rng.integers(len(NAMES)))]
-        p = primitives[name]
-        if i % 2 == 0:
-            lo, hi = p.interpolator.lower, p.interpolator.upper
-            kw = {"params": (lo + rng.random(3) * (hi - lo)).tolist()}
-        else:
-            r = p.adverb_ranges
-            kw = {"target": (r[:, 0] + rng.random(3) * (r[:, 1] - r[:, 0])).tolist()}
-        request = PerformRequest(primitive=name, duration_s=round(float(rng.uniform(0.3, 0.8)), 3), id=f"m{i:04d}", **kw)
-        robot.run(round(float(rng.uniform(0.1, 0.5)), 2))
-        reply = robot.submit(request)
-        if not reply.accepted:
-            raise RuntimeError(f"{request.id} rejected: {reply.reason}")
-        robot.run_until_idle()
-        done.append((request, reply))
-    robot.run(0.3)
-    return robot, done
+def robot_movements(count: int, seed: int):
+    """The evaluation's ares dataset: (times, frames, movements, requests by id, cache key)."""
+    from shared.evaluation.datasets import load_dataset
+
+    ds = load_dataset("ares", seed=seed, movements=count)
+    clip = ds.clips[0]
+    requests = {r["id"]: PerformRequest(**r) for r in ds.info["plan"]}
+    return clip.times, clip.frames, clip.movements, requests, ds.info["key"]
 
 
 # ------------------------------------------------------------------------------ 2.+3. recognize and predict
@@ -152,35 +138,32 @@ def newest(messages: list[Prediction], primitive: str, since: float, until: floa
     return found[-1] if found else None
 
 
-def robot_figures(robot, done, messages, primitives, kin: Robot) -> tuple[dict, list[tuple]]:
+def robot_figures(times, frames, movements, requests, messages, primitives, kin: Robot) -> tuple[dict, list[tuple]]:
     errors = {p: [] for p in PROGRESS}
     missing = {p: 0 for p in PROGRESS}
-    adverb, depth, duration, start, finals_missing = [], [], [], [], 0
+    adverb, duration, start, finals_missing = [], [], [], 0
     truth = []
-    for request, reply in done:
-        started, finished = robot.event("started", request.id), robot.event("finished", request.id)
-        k = int(round(finished.sim_time * RATE))
-        end = kin.site_position(primitives[request.primitive].effector, robot.frames[k])
-        actual = finished.sim_time - started.start_time
-        truth.append((request, started, finished, end))
+    for mv in movements:
+        request = requests[mv.id]
+        k = int(np.argmin(np.abs(times - mv.end)))
+        end = kin.site_position(primitives[mv.label].effector, frames[k])
+        actual = mv.end - mv.start
+        truth.append((mv, end))
         for progress in PROGRESS:
-            m = newest(messages, request.primitive, started.start_time - 0.2, started.start_time + progress / 100 * actual)
+            m = newest(messages, mv.label, mv.start - 0.2, mv.start + progress / 100 * actual)
             if m is None or m.end_position is None:
                 missing[progress] += 1
             else:
                 errors[progress].append(100 * float(np.linalg.norm(np.array(m.end_position) - end)))
-        finals = [m for m in messages if m.final and m.primitive == request.primitive
-                  and started.start_time - 0.2 <= m.stamp <= finished.sim_time + 0.3]
+        finals = [m for m in messages if m.final and m.primitive == mv.label and mv.start - 0.2 <= m.stamp <= mv.end + 0.3]
         if not finals:
             finals_missing += 1
             continue
         f = finals[0]
-        adverb.append(float(np.abs(np.array(f.params[1:]) - reply.params[1:]).max()))
-        if request.target is not None:
-            depth.append(abs(f.params[0] - request.target[0]))
+        adverb.append(float(np.abs(np.array(f.params[1:]) - request.params[1:]).max()))
         duration.append(abs(f.duration_s - actual))
-        start.append(abs(f.start_time - started.start_time))
-    n = len(done)
+        start.append(abs(f.start_time - mv.start))
+    n = len(movements)
     figures = {
         "end_error_cm": {str(p): round(float(np.median(e)), 3) if e else None for p, e in errors.items()},
         "end_error_cm_p90": {str(p): round(float(np.percentile(e, 90)), 3) if e else None for p, e in errors.items()},
@@ -188,12 +171,11 @@ def robot_figures(robot, done, messages, primitives, kin: Robot) -> tuple[dict, 
         "param_error": {
             "adverbs_m_median": round(float(np.median(adverb)), 5) if adverb else None,
             "adverbs_m_p90": round(float(np.percentile(adverb, 90)), 5) if adverb else None,
-            "depth_m_median": round(float(np.median(depth)), 5) if depth else None,
             "duration_s_median": round(float(np.median(duration)), 4) if duration else None,
             "start_s_median": round(float(np.median(start)), 4) if start else None,
             "movements_without_final": finals_missing,
-            "what": "final fit vs the controller: interpolated adverbs (max |Δ| over y, z) vs the reply's params; "
-                    "depth (x) vs the requested target (target requests); duration and start vs the events",
+            "what": "final fit vs the controller: interpolated adverbs (max |Δ| over y, z) vs the requested params; "
+                    "duration and start vs the started/finished events",
         },
     }
     return figures, truth
@@ -234,15 +216,15 @@ def imitation_figures(copy, performed, truth, primitives, kin: Robot) -> dict:
         if not reply.accepted:
             rejected += 1
             continue
-        original = next((t for t in truth if t[1].start_time - 0.1 <= choice.chosen.start_time <= t[2].sim_time), None)
+        original = next((t for t in truth if t[0].start - 0.1 <= choice.chosen.start_time <= t[0].end), None)
         if original is None:
             unmatched += 1
             continue
-        request, _, _, end = original
-        right += choice.request.primitive == request.primitive
+        mv, end = original
+        right += choice.request.primitive == mv.label
         finished = copy.event("finished", choice.request.id)
         q = copy.frames[int(round(finished.sim_time * RATE))]
-        errors.append(100 * float(np.linalg.norm(kin.site_position(primitives[request.primitive].effector, q) - end)))
+        errors.append(100 * float(np.linalg.norm(kin.site_position(primitives[mv.label].effector, q) - end)))
     return {
         "imitation_end_error_cm_median": round(float(np.median(errors)), 3) if errors else None,
         "imitation": {"copies": len(errors), "of_movements": len(truth), "right_primitive": right,
@@ -312,23 +294,22 @@ def human_punches(clip_path: Path, kin: Robot, resample_hz: float | None) -> dic
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--movements", type=int, default=120)
-    parser.add_argument("--seed", type=int, default=20261215)
-    parser.add_argument("--quick", action="store_true", help="10 movements (a smoke test)")
+    parser.add_argument("--seed", type=int, default=0, help="of the ares dataset's plan")
+    parser.add_argument("--quick", action="store_true", help="6 movements (a smoke test)")
     parser.add_argument("--punch-clip", type=Path, default=None, help=f"default: the mocap folder's {PUNCH_CLIP}")
     parser.add_argument("--punch-resample-hz", type=float, default=None, help="resample the punch clip (default: its 30 fps)")
     args = parser.parse_args()
-    count = 10 if args.quick else args.movements
+    count = 6 if args.quick else args.movements
     clip = args.punch_clip or mocap_dir() / PUNCH_CLIP
     load_before = os.getloadavg()
     t_start = time.perf_counter()
     kin = Robot.load()
     primitives = {n: Primitive.load(PRIMITIVES_DIR / f"{n}.json") for n in NAMES}
-    robot, done = perform_movements(count, args.seed, primitives)
+    times, frames, movements, requests, key = robot_movements(count, args.seed)
     t_gen = time.perf_counter()
     predictor = build_predictor(PredictorConfig(primitives=list(NAMES)))
-    messages, wall, cpu, first = predict_stream(robot.times, robot.frames, [primitives[n] for n in NAMES], predictor,
-                                                "robot", "ares")
-    figures, truth = robot_figures(robot, done, messages, primitives, kin)
+    messages, wall, cpu, first = predict_stream(times, frames, [primitives[n] for n in NAMES], predictor, "robot", "ares")
+    figures, truth = robot_figures(times, frames, movements, requests, messages, primitives, kin)
     copy, performed = imitate(messages, list(NAMES))
     figures.update(imitation_figures(copy, performed, truth, primitives, kin))
     human = human_punches(clip, kin, args.punch_resample_hz) if clip.is_file() else {"skipped": f"{clip} not found"}
@@ -336,9 +317,8 @@ def main() -> int:
     result = {
         "benchmark": "prediction",
         "quick": bool(args.quick),
-        "movements": count,
-        "movements_by": {"params": (count + 1) // 2, "target": count // 2},
-        "generator": "in-process lockstep (shared.control.lockstep: MuJoCo physics + the controller, no bus)",
+        "movements": len(movements),
+        "generator": f"the evaluation's ares dataset (seed {args.seed}, over the bus, ares sim --lockstep), key {key[:12]}",
         "recognizer": "paper, n=2",
         **figures,
         "update_us": round(update, 1),

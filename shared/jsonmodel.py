@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
@@ -58,12 +59,28 @@ def load_json_model(cls: type[M], path: str | Path, error: type[Exception],
     return parse_json_model(cls, text, str(path), error, extra)
 
 
-def write_or_check(files: dict[str, str], directory: Path, script: str, check: bool) -> int:
+def write_or_check(files: dict[str, str], directory: Path, script: str, check: bool,
+                   differences: Callable[[str, str, Path], list[str]] | None = None) -> int:
     """A generating script's last step: write ``files`` (name → text) into ``directory``, or with
-    ``check`` only compare them with what is committed there. Returns the exit code (1: stale)."""
+    ``check`` only compare them with what is committed there — by ``differences(name, text,
+    committed_path)`` (the reasons they differ; default: any change of the text). Returns the exit
+    code (1: stale, the reasons printed)."""
     directory = Path(directory)
     if check:
-        stale = [n for n, text in files.items() if not (directory / n).exists() or (directory / n).read_text() != text]
+        stale = {}
+        for name, text in files.items():
+            path = directory / name
+            if not path.exists():
+                stale[name] = [f"{path} does not exist"]
+            elif differences is not None:
+                stale[name] = differences(name, text, path)
+            elif path.read_text() != text:
+                stale[name] = [f"{path}: the text differs"]
+        stale = {name: found for name, found in stale.items() if found}
+        for name, found in stale.items():
+            print(f"{directory / name} differs from what {script} makes:", file=sys.stderr)
+            for line in found[:10]:
+                print(f"  {line}", file=sys.stderr)
         if stale:
             print(f"stale: {', '.join(stale)}: run {script}", file=sys.stderr)
             return 1

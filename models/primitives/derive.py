@@ -38,11 +38,20 @@ def build(log=print) -> dict[str, Primitive]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--check", action="store_true", help="exit 1 if a committed file differs from what this script makes")
+    parser.add_argument("--check", action="store_true",
+                        help="exit 1 if a committed file is not what this script makes (trajectories within 1e-6 rad, "
+                             "adverbs, durations and metadata exactly)")
     parser.add_argument("--output", type=Path, default=HERE)
     args = parser.parse_args(argv)
     files = {name: p.to_json() for name, p in build().items()}
-    return write_or_check(files, args.output, "models/primitives/derive.py", args.check)
+    return write_or_check(files, args.output, "models/primitives/derive.py", args.check, differences)
+
+
+def differences(name: str, new_text: str, committed: Path) -> list[str]:
+    """Why a committed file is not what this script makes, in what matters (Primitive.differences:
+    dense trajectories within 1e-6 rad, everything else exactly), so another CPU's BLAS rounding
+    of the fit's coefficients is not a difference."""
+    return Primitive.from_json(new_text, origin=name).differences(Primitive.load(committed))
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from shared.messages import Prediction
 from shared.primitive import PRIMITIVES_DIR
 from shared.prediction.imitation import BY, ImitationPlanner, ImitationSettings, PrimitiveRanges
 from shared.service import Service
-from services.perform.main import perform
+from shared.control.client import perform
 
 
 @dataclass

@@ -38,6 +38,7 @@ from shared import ares, rbf
 from shared.control.ik import ClearanceResiduals, Task, solve_ik
 from shared.control.posture import Posture
 from shared.control.profiles import min_jerk
+from shared.decisions import stable_round
 from shared.primitive import Adverb, Exemplar, Precondition, Primitive
 
 SPINE_TWIST = tuple(f"{j}_z" for j in ares.SPINE)
@@ -111,7 +112,8 @@ def derive_performable(human: Primitive, guard: Posture, robot, *, name: str | N
         log(f"{human.name} exemplar {i}: end {np.round(end, 3).tolist()} vs human {np.round(ex.adverbs, 3).tolist()} "
             f"({100 * error:.2f} cm), trunk turn {np.degrees(q_end[spine].sum()):.1f}°, RBF MSE {mse:.1e} rad², "
             f"{clipped} samples clipped, limit excess {excess:.1e} rad, min clearance {100 * gap:.1f} cm")
-        exemplars.append(Exemplar(adverbs=[round(float(v), 6) for v in end], duration_s=ex.duration_s,
+        exemplars.append(Exemplar(adverbs=[stable_round(v, 6, f"{human.name} exemplar {i} end {a}")
+                                           for v, a in zip(end, "xyz")], duration_s=ex.duration_s,
                                   coefficients=np.round(coeffs, 9).tolist(),
                                   source=f"derived from {human.name} exemplar {i} ({ex.source}): guard start, "
                                          f"IK end at the human's end position"))
@@ -120,7 +122,7 @@ def derive_performable(human: Primitive, guard: Posture, robot, *, name: str | N
     # with IK): the five punches of one clip span only 7 × 18 × 18 cm.
     adverbs = [Adverb(name=a.name, min=round(float(points[:, k].min()) - TARGET_MARGIN_M, 6),
                       max=round(float(points[:, k].max()) + TARGET_MARGIN_M, 6), unit=a.unit)
-               for k, a in enumerate(human.adverbs)]
+               for k, a in enumerate(human.adverbs)]  # from 6-decimal values: exact
     pre = Precondition(posture=guard.name, joints={d: round(float(q_guard[robot.dof_index(d)]), 9) for d in dofs},
                        tolerance_rad=guard.tolerance_rad)
     description = (f"{human.description} — for the robot: starts at the {guard.name}, ends where the human's "

@@ -10,8 +10,8 @@ output, ``Primitive.variation``. For an adverb axis the exemplars do not span (t
 the authored primitives: one value per file) there is no interpolation to fit; a *depth* axis
 instead moves the end posture along V = Σ_i w_i V_i, the joint-space direction that moves the
 effector along that axis (damped pseudo-inverse of its Jacobian at each exemplar's end), ramped in
-by the minimum-jerk profile s(φ) — what the controller's IK refinement adds to a target request
-(``shared/control/primitive_module.py``). Axis kinds: interpolated, depth, fixed.
+by the minimum-jerk profile s(φ) — what the controller's IK refinement adds to a target request,
+to first order (``shared/control/primitive_module.py``). Axis kinds: interpolated, depth, fixed.
 
 θ layout: ``theta[:S]`` adverbs, ``theta[S]`` = t₀ (s, the stream's clock), ``theta[S + 1]`` = D (s),
 and optionally ``theta[S + 2:]`` = an *end offset* (j,) rad, added to the end posture with the same
@@ -66,9 +66,10 @@ def basis(phi: float, centers: np.ndarray, inv_sigma: float, b: np.ndarray, db: 
 
 
 @numba.njit(cache=True)
-def blend(blob, coeffs, corr, kinds, p, C, V, dC, w, dw) -> int:
+def blend(blob, coeffs, corr, kinds, p, C, V, dC, w, dw, jacobian=True) -> int:
     """C = Σ w_i C_i (j, K); V[a] = Σ w_i corr_i[a] (j,) on depth axes; dC[a] = Σ ∂w_i/∂p_a C_i
-    on interpolated axes. Returns the interpolator's status (0 ok, 1 non-finite, 2 out of range)."""
+    on interpolated axes (only with ``jacobian``). Returns the interpolator's status (0 ok,
+    1 non-finite, 2 out of range)."""
     status = cardinal_weights_jacobian(blob, p, w, dw)
     if status != 0:
         return status
@@ -76,7 +77,8 @@ def blend(blob, coeffs, corr, kinds, p, C, V, dC, w, dw) -> int:
     s = kinds.shape[0]
     C[:, :] = 0.0
     V[:, :] = 0.0
-    dC[:, :, :] = 0.0
+    if jacobian:
+        dC[:, :, :] = 0.0
     for i in range(n):
         wi = w[i]
         for d in range(j):
@@ -86,7 +88,7 @@ def blend(blob, coeffs, corr, kinds, p, C, V, dC, w, dw) -> int:
             if kinds[a] == KIND_DEPTH:
                 for d in range(j):
                     V[a, d] += wi * corr[i, a, d]
-            elif kinds[a] == KIND_INTERPOLATED:
+            elif jacobian and kinds[a] == KIND_INTERPOLATED:
                 g = dw[i, a]
                 if g != 0.0:
                     for d in range(j):
@@ -131,7 +133,7 @@ def trajectory(blob, coeffs, corr, kinds, base, centers, inv_sigma, theta, times
     """Model angles (len(times), j) at stream times for parameters θ; returns the blend status."""
     s = kinds.shape[0]
     C, V, dC, w, dw, b, db = _scratch(coeffs, kinds)
-    status = blend(blob, coeffs, corr, kinds, theta[:s], C, V, dC, w, dw)
+    status = blend(blob, coeffs, corr, kinds, theta[:s], C, V, dC, w, dw, False)
     if status != 0:
         return status
     t0, dur = theta[s], theta[s + 1]
@@ -338,7 +340,7 @@ def costs(blob, coeffs, corr, kinds, base, centers, inv_sigma, times, frames, th
     y = np.empty(j)
     for r in range(thetas.shape[0]):
         theta = thetas[r]
-        if blend(blob, coeffs, corr, kinds, theta[:s], C, V, dC, w, dw) != 0:
+        if blend(blob, coeffs, corr, kinds, theta[:s], C, V, dC, w, dw, False) != 0:
             out[r] = np.inf
             continue
         t0, dur = theta[s], theta[s + 1]

@@ -9,7 +9,7 @@ before t₀ sit at the start posture and frames after t₀ + D at the end postur
 exemplars do not span (the strike depth of the authored primitives) are *depth* axes: when a robot
 model and the rest posture are given they move the end posture along the effector's damped
 pseudo-inverse Jacobian, ramped in by the minimum-jerk profile — the controller's IK refinement of
-a target request, to first order (see :mod:`shared.prediction.kernels`). Optionally (default on)
+a target request, to first order (see :mod:`shared.prediction.kernels`). Optionally (off by default)
 a per-DOF *end offset*, ramped in the same way, takes up what else moves the end away from the
 plan (the rest of the IK correction, contact, tracking); a prior keeps it small while little of
 the movement has been seen.
@@ -50,7 +50,7 @@ class FitSettings:
     init_iterations: int = 20  # LM steps from each of the best initial candidates
     init_candidates: int = 3  # candidates of the coarse search that are refined
     iterations: int = 2  # LM steps per warm-started update
-    max_frames: int = 24  # frames in one fit (older ones are thinned evenly beyond this)
+    max_frames: int = 28  # frames in one fit (older ones are thinned evenly beyond this)
     min_duration_s: float = 0.1
     max_duration_s: float = 3.0
     duration_factors: tuple[float, ...] = (0.6, 0.8, 1.0, 1.25, 1.6, 2.0)  # × the interpolated duration
@@ -61,7 +61,7 @@ class FitSettings:
     start_margin_rad: float = 0.05  # a movement may begin this much further from the start posture than the precondition allows
     adverb_body_tolerance_m: float = 0.05  # exemplar adverbs further than this from FK of their end angles: another body
     damping: float = 1e-3  # initial Levenberg–Marquardt damping
-    end_offset: bool = True  # also fit a per-DOF end offset (ramped by s(φ)): deviations of the plan's end
+    end_offset: bool = False  # also fit a per-DOF end offset (ramped by s(φ)): deviations of the plan's end
     offset_prior: float = 2.0  # weight of the end offset per rad: ~ a prior of 2° against a few frames
     max_offset_rad: float = 0.5
 
@@ -185,9 +185,9 @@ class MovementModel:
     def _depth_directions(primitive, robot, rest, kinds, corr):
         """Per exemplar, the joint direction moving the effector one metre along each unspanned
         target axis: the damped pseudo-inverse of the effector Jacobian at the exemplar's end
-        posture (the first step of the controller's IK refinement). Measured against the
-        controller's 5-step refinement, it misses what that adds across the other axes; the
-        end offset and the interpolated adverbs take up the rest (docs/prediction.md)."""
+        posture (the first step of the controller's IK refinement). It misses what the 5-step
+        refinement adds across the other axes (measured in docs/prediction.md); the controller's
+        own refinement per exemplar (forward and back) was tried and was no better overall."""
         if rest.shape != (len(robot.dof_names),):
             raise PredictionError(f"rest posture must have shape ({len(robot.dof_names)},), got {rest.shape}")
         index = robot.dof_indices(primitive.dofs)
@@ -289,11 +289,14 @@ class MovementModel:
         return np.ascontiguousarray(np.array(rows))
 
     def initial_fit(self, times: np.ndarray, frames: np.ndarray, onset: float,
-                    seed: np.ndarray | None = None) -> MovementFit:
+                    seed: np.ndarray | None = None, current: MovementFit | None = None) -> MovementFit:
         """Fit a movement first seen moving at ``onset``: coarse search over :meth:`candidates`,
-        then LM from the best few; ``seed`` (e.g. a recognizer's mixing estimate) joins the search."""
+        then LM from the best few; ``seed`` (e.g. a recognizer's mixing estimate) joins the search,
+        and so does ``current`` (a restart of a fit that went astray keeps it if nothing is better)."""
         times, frames = self._inputs(times, frames)
         rows = self.candidates(onset, seed)
+        if current is not None:
+            rows = np.vstack([rows, current.theta[None, :]])
         cost = np.empty(rows.shape[0])
         kernels.costs(self._blob, self._coeffs, self._corr, self._kinds, self._base, self._centers, self._inv_sigma,
                       times, frames, rows, cost)

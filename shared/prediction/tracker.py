@@ -10,8 +10,9 @@ Per stream and primitive a *track* goes idle → tracking → cooldown → idle:
   exemplar starts at its precondition posture, §IV-B; so a return to the guard, which the
   classifier also accepts, does not start a track). The fit window starts ``pre_s`` before the
   onset, so the rest posture before the start is in it. First fit: a coarse search, then Levenberg–Marquardt.
-* **update** — every further frame: a few LM steps warm-started from the previous frame's fit,
-  then a :class:`~shared.messages.Prediction` with the fitted adverbs, phase, start and duration,
+* **update** — every further frame: a few LM steps warm-started from the previous frame's fit
+  (searched again from the coarse grid while its RMS residual is over ``restart_rms_deg``, at most
+  every ``restart_every_s`` and ``max_restarts`` times), then a :class:`~shared.messages.Prediction` with the fitted adverbs, phase, start and duration,
   the rest of the trajectory at ``future_samples`` times up to the predicted end, and the effector's
   end position by forward kinematics (the stream's newest posture outside the primitive's DOFs).
 * **end** — once a frame is ``settle_s`` past the predicted end: a final fit over the frames up to
@@ -66,6 +67,9 @@ class TrackSettings:
     max_rms_deg: float = 4.0  # a track fitting worse than this is dropped
     max_track_s: float = 3.5  # a movement longer than this (from its fitted start) is dropped
     max_wait_s: float = 1.0  # a track whose movement has not begun this long after its onset is dropped
+    restart_rms_deg: float = 1.0  # a fit worse than this is searched again from the coarse grid …
+    restart_every_s: float = 0.1  # … at most this often (stream time) …
+    max_restarts: int = 3  # … and this many times per movement (each costs a coarse search, ~3 ms)
     future_samples: int = 8  # predicted times from the newest frame to the predicted end (inclusive)
     buffer_s: float = 4.0  # frames kept per stream (≥ max_track_s + pre_s)
     max_buffer_frames: int = 8192
@@ -122,6 +126,8 @@ class Track:
     movement: int = 0
     last_yes: float = -math.inf  # stamp of the newest "yes" decision for this primitive
     mixing: np.ndarray | None = None  # a recognizer's mixing estimate, if it gave one
+    restarted: float = -math.inf  # stamp of the last restart of the fit from the coarse search
+    restarts: int = 0
 
 
 @dataclass
@@ -175,9 +181,10 @@ class Predictor:
         self.update_costs_us: deque[float] = deque(maxlen=settings.cost_window)
         self.update_cpu_us: deque[float] = deque(maxlen=settings.cost_window)
         self.counters = {"tracks_started": 0, "tracks_dropped": 0, "finals": 0, "predictions": 0, "fit_errors": 0,
-                         "streams_refused": 0, "time_backwards": 0}
+                         "restarts": 0, "streams_refused": 0, "time_backwards": 0}
         self._threshold = math.radians(settings.move_threshold_deg)
         self._max_rms = math.radians(settings.max_rms_deg)
+        self._restart_rms = math.radians(settings.restart_rms_deg)
 
     @property
     def primitives(self) -> tuple[str, ...]:
@@ -286,6 +293,7 @@ class Predictor:
             self.counters["fit_errors"] += 1
             return None
         track.state = TRACKING
+        track.restarted, track.restarts = stamp, 0
         track.movement += 1
         self.counters["tracks_started"] += 1
         if track.fit.start >= stamp - 1e-9:
@@ -308,6 +316,19 @@ class Predictor:
         except PredictionError:
             self.counters["fit_errors"] += 1
             return self._drop(track)
+        if (fit.rms_rad > self._restart_rms and stamp - track.restarted >= st.restart_every_s
+                and track.restarts < st.max_restarts):
+            # The warm start may sit in a wrong valley (seen: an elbow strike's height 7 cm off,
+            # 3° RMS): search again from the coarse grid, the current fit among the candidates.
+            track.restarted = stamp
+            track.restarts += 1
+            try:
+                again = plan.model.initial_fit(times, frames, onset=track.onset, seed=track.mixing, current=fit)
+            except PredictionError:
+                again = fit
+            if again.rms_rad < fit.rms_rad:
+                fit = again
+                self.counters["restarts"] += 1
         track.fit = fit
         if fit.rms_rad > self._max_rms or stamp - fit.start > st.max_track_s:
             return self._drop(track)

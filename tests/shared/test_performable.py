@@ -26,22 +26,24 @@ def derived():
     return punch, report, lines, robot
 
 
-def test_committed_punch_is_what_the_derivation_makes(derived):
-    """models/primitives/derive.py's output, within 1e-6 rad anywhere along every exemplar (a
-    stale file means: rerun the script after refitting the human punch)."""
+@pytest.mark.regenerates
+def test_committed_punch_is_what_the_derivation_makes(derived, capsys):
+    """models/primitives/derive.py's output: the same movements (Primitive.differences: dense
+    trajectories within 1e-6 rad, adverbs and metadata exactly; a stale file means: rerun the
+    script after refitting the human punch); ``--check`` says so, and fails on a changed file."""
     punch, _, lines, _ = derived
     committed = Primitive.load(PRIMITIVES_DIR / "punch.json")
-    assert committed.dofs == punch.dofs and len(lines) == len(punch.exemplars)
-    t = np.linspace(0, 1, 201)
-    for i in range(len(punch.exemplars)):
-        assert np.abs(committed.exemplar_trajectory(i, t) - punch.exemplar_trajectory(i, t)).max() < 1e-6
-        np.testing.assert_allclose(committed.exemplars[i].adverbs, punch.exemplars[i].adverbs, atol=1e-5)
+    assert punch.differences(committed) == [] and len(lines) == len(punch.exemplars)
     sys.path.insert(0, str(PRIMITIVES_DIR))
     try:
         import derive
     finally:
         sys.path.remove(str(PRIMITIVES_DIR))
     assert derive.DERIVED == {"punch.json": "segments/punch.primitive.json"}
+    assert derive.main(["--check"]) == 0 and "punch.json: up to date" in capsys.readouterr().out
+    moved = punch.model_copy(update={"exemplars": [punch.exemplars[0].model_copy(update={"duration_s": 0.3}),
+                                                   *punch.exemplars[1:]]})
+    assert any("duration" in d for d in derive.differences("punch.json", moved.to_json(), PRIMITIVES_DIR / "punch.json"))
 
 
 def test_derived_punch_is_performable_from_the_guard_within_limits(derived):
@@ -62,8 +64,8 @@ def test_derived_punch_is_performable_from_the_guard_within_limits(derived):
         end = q_guard.copy()
         end[index] = q[-1]
         np.testing.assert_allclose(robot.site_position("r_fist", end), ex.adverbs, atol=1e-5)
-    # measured: 0.13–1.30 cm from the human's end positions; fit MSE ≤ 6.7e-7 rad²; 2.0 cm from the body
-    assert max(report.end_error_m) < 0.015 and max(report.fit_mse_rad2) < 1e-6
+    # measured: 0.13–0.90 cm from the human's end positions; fit MSE ≤ 6.7e-7 rad²; 2.0 cm from the body
+    assert max(report.end_error_m) < 0.012 and max(report.fit_mse_rad2) < 1e-6
     assert min(report.min_clearance_m) > 0.015
 
 

@@ -74,22 +74,28 @@ def test_fit_recovers_the_parameters_of_an_exact_interpolated_movement(models):
 def test_depth_targets_are_fitted_like_the_controller_plans_them(models, primitives, robot, guard):
     """A target off the exemplars' one depth is planned by the controller with an IK correction;
     from 60 % of the plan the model's depth axis recovers the target's depth within 6 mm, and the
-    end position within 1.5 cm (measured: 1.3, 0.4, 0.1 cm: the first-order depth direction and
-    the prior on the end offset leave part of the refinement's correction out)."""
+    end position within 3 cm (measured: 2.7, 0.5, 0.1 cm: the first-order depth direction leaves
+    part of the refinement's correction out); the optional end offset takes up part of the rest
+    (measured 1.4, 0.3, 0.1 cm)."""
     module = PrimitiveModule(primitives["jab"], guard, ares.DOF_NAMES, robot=robot)
     model = models["jab"]
+    with_offset = MovementModel(primitives["jab"], robot=robot, rest=guard, settings=FitSettings(end_offset=True))
     assert model.depth_axes == ("target_x",)
+    errors = {False: [], True: []}
     for target in ([0.52, 0.12, 1.40], [0.60, 0.20, 1.55], [0.58, 0.09, 1.37]):
         plan = module.plan(PerformRequest(primitive="jab", target=target, duration_s=0.5))
         movement = module.activate(plan, start_time=1.0, movement_id="t")
         times = np.arange(88, 151) / RATE  # 0.12 s of guard, then the whole movement
         frames = np.array([movement.positions(t) for t in times])
-        fit = model.initial_fit(times[:45], frames[:45], onset=1.05)  # 60 % seen
-        fit = model.refine(times[:45], frames[:45], fit, iterations=20)
-        assert fit.params[0] == pytest.approx(target[0], abs=0.006)
-        q = guard.copy()
-        q[module.index] = model.angles(fit, np.array([fit.end_time]))[0]
-        assert np.linalg.norm(robot.site_position("l_fist", q) - target) < 0.015
+        for offset, m in ((False, model), (True, with_offset)):
+            fit = m.initial_fit(times[:45], frames[:45], onset=1.05)  # 60 % seen
+            fit = m.refine(times[:45], frames[:45], fit, iterations=20)
+            assert fit.params[0] == pytest.approx(target[0], abs=0.006)
+            q = guard.copy()
+            q[module.index] = m.angles(fit, np.array([fit.end_time]))[0]
+            errors[offset].append(float(np.linalg.norm(robot.site_position("l_fist", q) - target)))
+    assert max(errors[False]) < 0.03 and max(errors[True]) < 0.02, errors
+    assert max(errors[True]) < max(errors[False]), errors
 
 
 def test_bad_input_is_a_clear_error(models):
@@ -174,10 +180,10 @@ def test_prediction_improves_as_the_robot_movement_progresses(performances, pred
             assert m is not None, (request.id, progress)  # the real classifiers started a track by 15 %
             errors[progress].append(100 * np.linalg.norm(np.array(m.end_position) - end))
     median = {p: float(np.median(e)) for p, e in errors.items()}
-    # measured (this data): medians 15 % 0.67 cm, 50 % 0.41, 75 % 0.71, 90 % 0.49; worst at 90 % 1.5 cm
+    # measured (this data): medians 15 % 0.65 cm, 50 % 0.40, 75 % 0.57, 90 % 0.51; worst at 90 % 1.2 cm
     assert median[50] < median[15] and median[90] < median[15], median
     assert median[50] <= 3.0 and median[75] <= 1.0, median
-    assert max(errors[90]) < 2.0, errors[90]
+    assert max(errors[90]) < 1.5, errors[90]
 
 
 def test_fitted_parameters_recover_the_true_ones(performances, predicted, primitives, robot):
@@ -197,7 +203,8 @@ def test_fitted_parameters_recover_the_true_ones(performances, predicted, primit
             depth_err.append(abs(final.params[0] - request.target[0]))
         duration_err.append(abs(final.duration_s - (finished.sim_time - started.start_time)))
         start_err.append(abs(final.start_time - started.start_time))
-    # measured: adverbs 0.7 mm median (2.6 mm worst), depth 5.9 mm, duration 4.7 ms, start 2.8 ms
+    # measured: adverbs 1.0 mm median (12 mm worst: an elbow strike grazing the body), depth 5.0 mm,
+    # duration 6.4 ms, start 3.8 ms
     assert np.median(adverb_err) < 0.005 and max(adverb_err) < 0.015, adverb_err
     assert np.median(depth_err) < 0.015, depth_err
     assert np.median(duration_err) < 0.02 and np.median(start_err) < 0.015, (duration_err, start_err)
