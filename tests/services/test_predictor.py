@@ -3,8 +3,9 @@ controller, classifiers and replayer (multi-process): a recorded jab of the robo
 second stream, predicted, and performed back by the robot.
 
 One stack serves the module: router (in this process), simulator (real time, physics on),
-controller, classifiers of jab and hook (the same arm: both may follow the movement), predictor
-(jab, hook), imitator of ``mocap/copy``.
+controller (jab, hook, punch), classifiers of jab and hook (the same arm: both may follow the
+movement) and of the human-fitted punch, predictor (jab, hook, the human punch), imitators of
+``mocap/copy`` and ``mocap/punch``.
 """
 
 from __future__ import annotations
@@ -21,9 +22,12 @@ from shared.control.lockstep import LockstepRobot
 from shared.messages import ControllerEvent, ErrorReport, PerformRequest, Prediction
 from shared.recording.joint_streams import write_joint_states
 from shared.robot import Robot
-from tests.conftest import ServiceProcess, free_port, wait_for
+from shared.primitive import PRIMITIVES_DIR
+from tests.conftest import ServiceProcess, free_port, mocap_path, wait_for
 
 TICK = 0.01
+HUMAN_PUNCH = PRIMITIVES_DIR / "segments" / "punch.primitive.json"
+PUNCH_CLIP = "bandai-namco-1/dataset-1_punch_normal_002.bvh"  # its first right punch: frames 44-51
 TARGET = [0.57, 0.19, 1.52]  # a jab off the exemplars' depth (0.56): the controller refines it
 
 
@@ -52,13 +56,17 @@ class Stack:
         connect = ["--connect", self.endpoint]
         self.procs = {
             "sim": ServiceProcess(["-m", "services.simulator", *connect]),
-            "controller": ServiceProcess(["-m", "services.controller", *connect, "--primitives", "jab", "hook"]),
+            "controller": ServiceProcess(["-m", "services.controller", *connect, "--primitives", "jab", "hook",
+                                          "punch"]),
             "jab": ServiceProcess(["-m", "services.classifier", "jab", *connect]),
             "hook": ServiceProcess(["-m", "services.classifier", "hook", *connect]),
+            "punch": ServiceProcess(["-m", "services.classifier", str(HUMAN_PUNCH), *connect]),
             "predictor": ServiceProcess(["-m", "services.predictor", *connect, "--primitives", "jab", "hook",
-                                         "--instance", "p1", "--stats-period-s", "0.5"]),
+                                         str(HUMAN_PUNCH), "--instance", "p1", "--stats-period-s", "0.5"]),
             "imitator": ServiceProcess(["-m", "services.imitator", *connect, "--stream", "mocap/copy",
                                         "--instance", "i1"]),
+            "imitator2": ServiceProcess(["-m", "services.imitator", *connect, "--stream", "mocap/punch",
+                                         "--instance", "i2"]),
         }
         self.session = open_session(client_config(self.endpoint))
         self.lock = threading.Lock()
@@ -67,7 +75,7 @@ class Stack:
         self.errors: list[ErrorReport] = []
         self.states: dict[int, np.ndarray] = {}
         self.session.declare_subscriber(keys.events("ares"), self._append(self.events, ControllerEvent))
-        self.session.declare_subscriber("prediction/mocap/copy/*", self._append(self.predictions, Prediction))
+        self.session.declare_subscriber("prediction/mocap/*/*", self._append(self.predictions, Prediction))
         self.session.declare_subscriber("service/*/*/errors", self._append(self.errors, ErrorReport))
         self.session.declare_subscriber(keys.joint_states("ares"), self._on_state)
 
@@ -107,8 +115,9 @@ def stack():
     s = Stack()
     try:
         ready = wait_for(lambda: all(s.alive(n, i) for n, i in (("predictor", "p1"), ("imitator", "i1"),
-                                                                 ("classifier", "jab"), ("classifier", "hook"))),
-                         timeout=60)
+                                                                 ("imitator", "i2"), ("classifier", "jab"),
+                                                                 ("classifier", "hook"), ("classifier", "punch"))),
+                         timeout=90)
         assert ready, s.output()
         assert wait_for(lambda: any(e.kind == "posture_achieved" for e in s.events), timeout=30), s.output()
         yield s
@@ -131,7 +140,7 @@ def test_a_replayed_robot_jab_is_predicted_and_performed_back(stack, recording, 
         finished = next(e for e in stack.events if e.kind == "finished" and e.id == event.id)
         predictions = list(stack.predictions)
     # the predictor followed the movement and said where it would end, before it ended
-    jab = [p for p in predictions if p.primitive == "jab"]
+    jab = [p for p in predictions if p.primitive == "jab" and p.stream == "copy"]
     finals = [p for p in jab if p.final]
     assert len(finals) == 1, [(p.primitive, p.final, p.stamp) for p in predictions[-5:]]
     halfway = [p for p in jab if 0.45 <= p.phase <= 0.55]
@@ -142,6 +151,38 @@ def test_a_replayed_robot_jab_is_predicted_and_performed_back(stack, recording, 
     assert wait_for(lambda: round(finished.sim_time / TICK) in stack.states, timeout=5)
     copy_end = Robot.load().site_position("l_fist", stack.states[round(finished.sim_time / TICK)])
     assert np.linalg.norm(copy_end - original_end) < 0.02, (copy_end, original_end)
+
+
+@pytest.mark.slow
+def test_a_human_punch_is_performed_back_with_the_robots_punch(stack):
+    """The replayed human punch (30 fps, as recorded) is recognized and predicted with the
+    human-fitted punch and performed back by the robot's punch (models/primitives/punch.json),
+    aimed where the human's fist ended; the robot cannot follow a 0.23 s punch to its end, so its
+    fist ends a few centimetres short (measured here: the final prediction 0.6 cm from the human's
+    fist end, the robot's fist 3.0 cm from it; in-process 4.5 cm median over the clip's five)."""
+    from services.replayer.main import ReplayConfig, load_clip
+
+    clip_path = mocap_path(PUNCH_CLIP)
+    replay = ServiceProcess(["-m", "services.replayer", str(clip_path), "--connect", stack.endpoint, "--stream",
+                             "punch", "--start", "30", "--end", "70", "--stats-period-s", "0"])
+    started = lambda: next((e for e in stack.events if e.kind == "started" and e.id.startswith("imitate-mocap-punch")),  # noqa: E731
+                           None)
+    assert wait_for(lambda: started() is not None, timeout=60), stack.output() + replay.output()
+    assert replay.terminate() == 0
+    event = started()
+    assert event.primitive == "punch"
+    assert wait_for(lambda: any(e.kind == "finished" and e.id == event.id for e in stack.events), timeout=15)
+    with stack.lock:
+        finished = next(e for e in stack.events if e.kind == "finished" and e.id == event.id)
+        final = next(p for p in stack.predictions if p.stream == "punch" and p.final)
+    clip = load_clip(ReplayConfig(file=str(clip_path), start=30, end=70))
+    human_end = Robot.load().site_position("r_fist", clip.q[list(clip.frames).index(51)])
+    assert np.linalg.norm(np.array(final.end_position) - human_end) < 0.03  # where the human's fist ended
+    assert np.linalg.norm(np.array(event.target) - human_end) < 0.03
+    assert finished.duration_s == pytest.approx(final.duration_s, abs=0.03)  # 0.1 s clipped: the fitted one
+    assert wait_for(lambda: round(finished.sim_time / TICK) in stack.states, timeout=5)
+    robot_end = Robot.load().site_position("r_fist", stack.states[round(finished.sim_time / TICK)])
+    assert np.linalg.norm(robot_end - human_end) < 0.08, (robot_end, human_end)
 
 
 @pytest.mark.slow
@@ -162,5 +203,6 @@ def test_bad_input_is_reported_and_the_services_keep_running(stack):
 
 @pytest.mark.slow
 def test_predictor_and_imitator_stop_cleanly_on_sigterm(stack):
+    assert stack.procs["imitator2"].terminate() == 0
     assert stack.procs["imitator"].terminate() == 0
     assert stack.procs["predictor"].terminate() == 0
