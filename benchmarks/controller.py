@@ -40,7 +40,6 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
 
 from shared import ares, keys  # noqa: E402
 from shared.bus import client_config, open_router, open_session  # noqa: E402

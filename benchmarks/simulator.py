@@ -51,7 +51,7 @@ from shared.codec import JointCommand, decode_joint_state, encode_joint_command 
 
 RNG = np.random.default_rng(20261214)
 COMMAND_NAMES = ("r_shoulder_z", "r_elbow_z", "l_shoulder_z", "l_elbow_z")
-ENV = {**os.environ, "NUMBA_CACHE_DIR": str(REPO / ".cache" / "numba")}
+ENV = dict(os.environ)  # the services share shared.NUMBA_CACHE_DIR by themselves
 
 
 def physics_realtime_factor(sim_seconds: float = 10.0, runs: int = 3) -> tuple[float, float]:

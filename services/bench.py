@@ -1,8 +1,5 @@
 """``ares bench [--quick] [NAME ...]``: run benchmark scripts under benchmarks/ and print each one's JSON figures.
 
-Flags without a value (``--quick``) are passed to every script; each script's
-docstring says what its keys mean.
-
 Run: ``ares bench core recognition``  (no names: every benchmark) · ``ares bench --quick`` (smoke run)
 """
 
@@ -12,26 +9,52 @@ import json
 import subprocess
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from shared.config import ConfigError, load_config
 
 BENCH_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
+def available() -> list[str]:
+    return sorted(p.stem for p in BENCH_DIR.glob("*.py") if not p.stem.startswith("_"))
+
+
+@dataclass
+class BenchConfig:
+    __doc__ = f"""Run the benchmarks and print their figures against the targets, as one JSON object.
+
+    Each script in benchmarks/ prints one JSON object as its last line; its docstring says what
+    every key means. Speed figures depend on how busy the machine is: report the load average
+    (cat /proc/loadavg) beside them.
+    Available: {", ".join(available())}.
+
+    examples:
+      ares bench                       # every benchmark (minutes)
+      ares bench core recognition
+      ares bench --quick               # a smoke run of each (what the test suite runs)
+    """
+
+    names: list[str] = field(default_factory=list, metadata={
+        "help": "benchmarks to run (default: all)", "positional": True, "nargs": "*", "metavar": "NAME"})
+    quick: bool = field(default=False, metadata={"help": "a short smoke run of each benchmark, not a figure"})
+
+    def __post_init__(self) -> None:
+        unknown = [n for n in self.names if n not in available()]
+        if unknown:
+            raise ConfigError(f"no benchmark {', '.join(map(repr, unknown))} in {BENCH_DIR} "
+                              f"(available: {', '.join(available())})")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = list(argv or [])
-    if args and args[0] in ("-h", "--help"):
-        print(__doc__)
-        print("available:", ", ".join(sorted(p.stem for p in BENCH_DIR.glob("*.py") if not p.stem.startswith("_"))))
-        return 0
-    flags = [a for a in args if a.startswith("-")]
-    names = [a for a in args if not a.startswith("-")]
-    scripts = [BENCH_DIR / f"{n}.py" for n in names] or sorted(p for p in BENCH_DIR.glob("*.py") if not p.stem.startswith("_"))
+    cfg = load_config(BenchConfig, argv, prog="ares bench")
+    scripts = [BENCH_DIR / f"{n}.py" for n in cfg.names or available()]
     results, status = {}, 0
     for script in scripts:
-        if not script.exists():
-            print(f"ares bench: no benchmark {script.stem!r} in {BENCH_DIR}", file=sys.stderr)
-            return 2
-        proc = subprocess.run([sys.executable, str(script), *flags], capture_output=True, text=True)
+        print(f"ares bench: running {script.stem} …", file=sys.stderr, flush=True)
+        proc = subprocess.run([sys.executable, str(script), *(["--quick"] if cfg.quick else [])],
+                              capture_output=True, text=True)
         sys.stderr.write(proc.stderr)
         lines = [ln for ln in proc.stdout.strip().splitlines() if ln.strip()]
         try:

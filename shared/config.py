@@ -1,9 +1,16 @@
 """The one config loader: a dataclass per program, filled from defaults < TOML file < env < flags.
 
 Each field's ``metadata={"help": ...}`` becomes its ``--flag`` help; ``"positional": True`` makes it
-a positional argument; validation lives in ``__post_init__`` and raises :class:`ConfigError`.
+a positional argument; ``"nargs"`` fixes how many values a list flag takes (e.g. 3 for X Y Z);
+``"metavar"`` names the value; ``"parse"`` converts (and checks) each value given as a flag. Validation lives in ``__post_init__`` and raises :class:`ConfigError`.
 Environment variables are ``ARES_<FIELD>`` (lists comma-separated); ``--config FILE.toml`` holds
-the same field names (``-`` or ``_``).
+the same field names (``-`` or ``_``). A list flag given twice keeps both (``--connect A --connect
+B`` is ``--connect A B``).
+
+``--help`` shows the config class's docstring (written for the person running the command), the
+command's own options, then the service and Zenoh bus options every command shares; every parser
+also has ``--version`` and ``--print-config`` (print the settings as resolved from every source, as
+JSON, and exit: what a deployment's test checks its commands with).
 
 Usage::
 
@@ -18,7 +25,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
+import json
 import os
+import sys
 import tomllib
 import types
 import typing
@@ -44,18 +54,31 @@ def _help(text: str, **extra: Any) -> dict[str, Any]:
     return {"help": text, **extra}
 
 
+def endpoint(value: str) -> str:
+    """A Zenoh endpoint from the command line (``tcp/host:port``); the error says how to fix it."""
+    if "/" not in value:
+        raise argparse.ArgumentTypeError(
+            f"endpoint {value!r} must look like tcp/127.0.0.1:7447 (an option that takes several values takes "
+            "every word after it: give positional arguments first, or repeat the flag per value)")
+    return value
+
+
 @dataclass
 class BusConfig:
     """Zenoh session settings shared by every program (the flags of zenoh-python's examples)."""
 
-    mode: str = field(default="peer", metadata=_help("Zenoh mode: peer, client or router"))
-    connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT],
-                               metadata=_help("endpoints to connect to, e.g. tcp/127.0.0.1:7447"))
+    mode: str = field(default="peer", metadata=_help(
+        "Zenoh mode: peer (the default: talks to other peers directly), client (everything through the "
+        "router it connects to: for services on other hosts) or router"))
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT], metadata=_help(
+        "Zenoh endpoints to connect to, e.g. tcp/10.0.0.5:7447 (repeatable; with no value: none)", metavar="EP",
+        parse=endpoint))
     listen: list[str] | None = field(default=None, metadata=_help(
         "endpoints to listen on; default loopback only: a free port on 127.0.0.1 (peer), "
-        f"{DEFAULT_ENDPOINT} (router), none (client); --listen with no endpoint: none"))
-    zenoh_config: str | None = field(default=None, metadata=_help("Zenoh JSON5 config file (overridden by the flags above)"))
-    multicast_scouting: bool = field(default=False, metadata=_help("enable multicast scouting (off: explicit endpoints only)"))
+        f"{DEFAULT_ENDPOINT} (router), none (client); --listen with no endpoint: none", metavar="EP", parse=endpoint))
+    zenoh_config: str | None = field(default=None, metadata=_help(
+        "Zenoh JSON5 config file (the flags above override it)", metavar="FILE.json5"))
+    multicast_scouting: bool = field(default=False, metadata=_help("find peers by UDP multicast (off: only the endpoints named)"))
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -73,12 +96,15 @@ class BusConfig:
 class ServiceConfig(BusConfig):
     """Settings every service has besides the bus."""
 
-    robot: str = field(default="ares", metadata=_help("robot id used in keys robot/{robot}/..."))
-    instance: str | None = field(default=None, metadata=_help("instance name for the liveliness token (default host-pid)"))
-    log_level: str = field(default="INFO", metadata=_help("logging level: DEBUG, INFO, WARNING, ERROR"))
-    stats_period_s: float = field(default=1.0, metadata=_help("how often to publish stats (0 = never)"))
+    robot: str = field(default="ares", metadata=_help("robot id used in keys robot/{robot}/...", metavar="ID"))
+    instance: str | None = field(default=None, metadata=_help(
+        "instance name for the liveliness token service/{name}/{instance} (default: host-pid)", metavar="NAME"))
+    log_level: str = field(default="INFO", metadata=_help("logging level: DEBUG, INFO, WARNING or ERROR", metavar="LEVEL"))
+    stats_period_s: float = field(default=1.0, metadata=_help(
+        "publish counters on service/{name}/{instance}/stats every this many s (0 = never)", metavar="S"))
     warn_no_peer_s: float = field(default=NO_PEER_WARNING_S, metadata=_help(
-        "warn when this long has passed, in s, reaching no Zenoh peer (nothing, or only routers); 0 = never"))
+        "warn when this long has passed, in s, reaching no Zenoh peer (nothing, or only routers); 0 = never",
+        metavar="S"))
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -95,49 +121,147 @@ def load_config(cls: type[C], argv: Sequence[str] | None = None, *, prog: str | 
     """Build ``cls`` from defaults, ``--config FILE``, ``ARES_*`` env vars and flags, in that order."""
     parser = build_parser(cls, prog=prog, description=description)
     args = parser.parse_args(list(argv) if argv is not None else None)
-    given = {k: v for k, v in vars(args).items() if k != "config"}
+    given = {k: v for k, v in vars(args).items() if k not in ("config", "print_config")}
     values: dict[str, Any] = {}
     try:
         if args.config:
             values.update(_from_toml(cls, Path(args.config)))
         values.update(_from_env(cls, os.environ if env is None else env))
         values.update(given)
-        return cls(**values)
+        cfg = cls(**values)
     except ConfigError as exc:
         parser.error(str(exc))
     except TypeError as exc:  # a required positional missing from every source
         parser.error(str(exc))
-    raise AssertionError("unreachable")
+    if getattr(args, "print_config", False):
+        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+        sys.exit(0)
+    return cfg
+
+
+def version() -> str:
+    """The installed version of this project (``ares --version``)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("ares-primitives")
+    except PackageNotFoundError:
+        return "unknown (not installed: run make venv)"
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the description's paragraphs and lists as written; wraps option help at 100 columns."""
+
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, max_help_position=32, width=min(100, _terminal_width()))
+
+
+def _terminal_width() -> int:
+    import shutil
+
+    return shutil.get_terminal_size((100, 24)).columns
+
+
+#: Option groups in --help, by the class that declares a field (the command's own options come first).
+_GROUPS = (("BusConfig", "Zenoh bus (the same in every command; see docs/bus.md)"), ("ServiceConfig", "service"))
+
+
+def _description(cls: type) -> str | None:
+    """The config class's own docstring; None for the signature dump dataclass() writes when it has none."""
+    doc = cls.__dict__.get("__doc__")
+    if not doc or doc.startswith(f"{cls.__name__}("):
+        return None
+    return inspect.cleandoc(doc)
+
+
+def _usage(cls: type) -> str:
+    words = ["%(prog)s"]
+    for f in dataclasses.fields(cls):
+        if f.init and f.metadata.get("positional"):
+            name = f.metadata.get("metavar", f.name.upper())
+            nargs = f.metadata.get("nargs")
+            words.append(f"[{name} ...]" if nargs == "*" else f"{name} [{name} ...]" if nargs == "+" else name)
+    return " ".join([*words, "[options]"])
 
 
 def build_parser(cls: type, *, prog: str | None = None, description: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=prog, description=description or (cls.__doc__ or "").strip().split("\n")[0],
-                                     argument_default=argparse.SUPPRESS)
-    parser.add_argument("--config", default=None, metavar="FILE.toml", help="read settings from a TOML file")
+    parser = argparse.ArgumentParser(prog=prog, usage=_usage(cls), description=description or _description(cls),
+                                     formatter_class=HelpFormatter, argument_default=argparse.SUPPRESS)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
+    parser.add_argument("--config", default=None, metavar="FILE.toml",
+                        help="read settings from a TOML file (same names as the flags)")
+    parser.add_argument("--print-config", action="store_true", default=False,
+                        help="print the settings from every source (defaults, file, ARES_* environment, flags) "
+                             "as JSON and exit")
     hints = typing.get_type_hints(cls)
+    owners = {name: title for base, title in _GROUPS for name in _field_names(cls, base)}
+    groups: dict[str, argparse._ArgumentGroup] = {}
     for f in dataclasses.fields(cls):
         if not f.init or f.metadata.get("cli") is False:
             continue
-        kind, inner, optional = _kind(hints[f.name])
-        flag = "--" + f.name.replace("_", "-")
-        helptext = f.metadata.get("help", "")
-        default = _default(f)
-        if default is not dataclasses.MISSING and default not in (None, [], ""):
-            helptext += f" (default: {default})"
-        kwargs: dict[str, Any] = {"help": helptext}
-        if f.metadata.get("choices"):
-            kwargs["choices"] = f.metadata["choices"]
-        if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)
-        elif kind is list:
-            kwargs.update(type=inner, nargs="*" if not f.metadata.get("positional") else "+")
-            parser.add_argument(f.name if f.metadata.get("positional") else flag, **kwargs)
-        elif f.metadata.get("positional"):
-            nargs = "?" if default is not dataclasses.MISSING else None
-            parser.add_argument(f.name, type=kind, nargs=nargs, **kwargs)
-        else:
-            parser.add_argument(flag, type=kind, metavar=f.metadata.get("metavar", f.name.upper()), **kwargs)
+        title = owners.get(f.name)
+        target = parser if title is None else groups.get(title) or groups.setdefault(title, parser.add_argument_group(title))
+        _add_field(target, f, hints[f.name])
+    # argparse prints groups in creation order: move the shared ones after the command's own options
+    parser._action_groups = [g for g in parser._action_groups if g.title not in groups] + list(groups.values())
     return parser
+
+
+def _field_names(cls: type, base_name: str) -> set[str]:
+    """Fields of ``cls`` declared by its base class named ``base_name`` (empty if it has none)."""
+    base = next((b for b in cls.__mro__ if b.__name__ == base_name and dataclasses.is_dataclass(b)), None)
+    return {f.name for f in dataclasses.fields(base)} if base is not None else set()
+
+
+def _add_field(parser, f: dataclasses.Field, hint: Any) -> None:
+    kind, inner, optional = _kind(hint)
+    inner = f.metadata.get("parse", inner)
+    flag = "--" + f.name.replace("_", "-")
+    helptext = f.metadata.get("help", "")
+    default = _default(f)
+    if default is not dataclasses.MISSING and default not in (None, [], "", False):
+        shown = " ".join(map(str, default)) if isinstance(default, list) else default
+        helptext += f" (default: {shown})"
+    kwargs: dict[str, Any] = {"help": helptext}
+    if f.metadata.get("choices"):
+        kwargs["choices"] = f.metadata["choices"]
+    metavar = f.metadata.get("metavar")
+    if kind is bool:
+        parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)
+    elif kind is list:
+        nargs = f.metadata.get("nargs", "+" if f.metadata.get("positional") else "*")
+        if metavar:
+            kwargs["metavar"] = metavar
+        if f.metadata.get("positional"):
+            parser.add_argument(f.name, type=inner, nargs=nargs, **kwargs)
+        else:
+            # extend: --connect A --connect B keeps both; an absent flag keeps the default, not extends it
+            parser.add_argument(flag, type=inner, nargs=nargs, action="extend", **kwargs)
+    elif f.metadata.get("positional"):
+        nargs = "?" if default is not dataclasses.MISSING else None
+        parser.add_argument(f.name, type=kind, nargs=nargs, metavar=metavar or f.name.upper(), **kwargs)
+    else:
+        parser.add_argument(flag, type=_or_none(kind) if optional and kind is not str else kind,
+                            metavar=metavar or _metavar(f.name, kind), **kwargs)
+
+
+def _or_none(kind: type):
+    """An optional number on the command line: '' or 'none' is None (as in ARES_* variables)."""
+    def parse(value: str):
+        return None if value.strip().lower() in ("", "none") else kind(value)
+
+    parse.__name__ = kind.__name__  # argparse names the type in its error message
+    return parse
+
+
+def _metavar(name: str, kind: type) -> str:
+    """What a value is called in --help when the field does not say: S for seconds, HZ, N, X, NAME."""
+    if kind is float:
+        return "S" if name.endswith(("_s", "_seconds")) else "HZ" if name.endswith("_hz") else "X"
+    if kind is int:
+        return "N"
+    return name.rsplit("_", 1)[-1].upper()
 
 
 def _default(f: dataclasses.Field) -> Any:

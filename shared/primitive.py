@@ -28,6 +28,7 @@ from shared.interpolation import AdverbInterpolator
 from shared.jsonmodel import load_json_model, parse_json_model
 
 NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+PRIMITIVE_FORMAT = "ares-primitive"
 #: Two primitive files describe the same movements when their joint angles agree within this
 #: on a dense time grid (see Primitive.differences); their RBF coefficients need not agree.
 TRAJECTORY_TOL_RAD = 1e-6
@@ -80,7 +81,7 @@ class Precondition(_Strict):
 class Primitive(_Strict):
     """A perceptuo-motor primitive: exemplars of one behavior over a set of DOFs."""
 
-    format: Literal["ares-primitive"] = "ares-primitive"
+    format: Literal["ares-primitive"] = PRIMITIVE_FORMAT
     schema_version: Literal[1] = 1
     name: str = Field(pattern=NAME_PATTERN)
     version: int = Field(default=1, ge=1)
@@ -130,6 +131,9 @@ class Primitive(_Strict):
     # ----------------------------------------------------------------------------------- I/O
     @classmethod
     def load(cls, path: str | Path) -> Primitive:
+        kind = file_format(Path(path))
+        if kind is not None and kind != PRIMITIVE_FORMAT:  # e.g. the guard posture: one line, not a field dump
+            raise PrimitiveFileError(f"{path}: an {kind} file, not a primitive (format {PRIMITIVE_FORMAT!r})")
         return load_json_model(cls, path, PrimitiveFileError)
 
     @classmethod
@@ -279,6 +283,22 @@ class Primitive(_Strict):
         return rbf.evaluate(self.coefficient_array[index], t)
 
 
+def file_format(path: Path) -> str | None:
+    """The ``format`` field of a JSON file (``ares-primitive``, ``ares-posture``, …); None if it has none."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data.get("format") if isinstance(data, dict) and isinstance(data.get("format"), str) else None
+
+
+def primitive_names(directory: Path = PRIMITIVES_DIR) -> list[str]:
+    """Names of the primitive files in ``directory`` (postures and other JSON files left out)."""
+    if not directory.is_dir():
+        return []
+    return sorted(p.stem for p in directory.glob("*.json") if file_format(p) == PRIMITIVE_FORMAT)
+
+
 def resolve_primitive(arg: str, directory: Path = PRIMITIVES_DIR) -> Path:
     """A primitive name (``jab``) or a path to its JSON file -> the file's path."""
     path = Path(arg)
@@ -287,7 +307,11 @@ def resolve_primitive(arg: str, directory: Path = PRIMITIVES_DIR) -> Path:
             raise PrimitiveFileError(f"{path}: no such primitive file")
         return path
     candidate = directory / f"{arg}.json"
+    known = ", ".join(primitive_names(directory)) or "none"
     if not candidate.is_file():
-        known = sorted(p.stem for p in directory.glob("*.json")) if directory.is_dir() else []
-        raise PrimitiveFileError(f"no primitive {arg!r} in {directory} (known: {', '.join(known) or 'none'})")
+        raise PrimitiveFileError(f"no primitive {arg!r} in {directory} (known: {known})")
+    kind = file_format(candidate)
+    if kind != PRIMITIVE_FORMAT:
+        raise PrimitiveFileError(f"{candidate}: {arg!r} is {'an ' + kind if kind else 'a JSON'} file, not a primitive "
+                                 f"(primitives: {known})")
     return candidate

@@ -85,7 +85,6 @@ class Stack:
         cmd = [sys.executable, "-m", module or f"services.{service}", "--connect", self.endpoint,
                "--instance", instance, *args]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        env.setdefault("NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
         handle = log_path.open("w")
         proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=handle, stderr=subprocess.STDOUT)
         handle.close()

@@ -30,7 +30,8 @@ import zenoh
 
 from shared import keys
 from shared.config import ConfigError, ServiceConfig, load_config
-from shared.primitive import Primitive, PrimitiveFileError, resolve_primitive
+from shared.primitive import Primitive, PrimitiveFileError, primitive_names, resolve_primitive
+from shared.progress import slow_step
 from shared.service import Service
 from shared.codec import CodecError
 from shared.streams import (LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block,
@@ -44,7 +45,19 @@ BLOCK_MIN = 4
 
 @dataclass
 class ClassifierConfig(ServiceConfig):
-    """Online classifier of one primitive over every joint stream."""
+    """Recognize one primitive, online, in every joint stream on the bus (paper §V).
+
+    Hears the robot (robot/*/joint_states) and replayed people (mocap/*/joint_states) and publishes,
+    per frame, P(primitive | the last n frames) on recognition/{source}/{stream}/{primitive}, and
+    an event on …/events when the decision changes. Run one per primitive. The first start on a
+    machine compiles the numba kernels (about a minute; `ares warm` does it ahead) and builds the
+    primitive's tables (seconds); both are cached under .cache/.
+
+    examples:
+      ares classify jab
+      ares classify hook --subscribe 'mocap/*/joint_states' --publish-every 10
+      ares classify path/to/punch.primitive.json --n 3
+    """
 
     primitive: str = field(default="", metadata={"help": "primitive name (models/primitives/<name>.json) or a file path",
                                                  "positional": True})
@@ -67,7 +80,7 @@ class ClassifierConfig(ServiceConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.primitive:
-            raise ConfigError("give the primitive to classify: a name in models/primitives/ or a .json path")
+            raise ConfigError(f"give the primitive to classify: {', '.join(primitive_names())} or a .json path")
         if not self.subscribe:
             raise ConfigError("subscribe needs at least one key expression")
         for name, value, low in (("n", self.n, 1), ("publish_every", self.publish_every, 1), ("queue", self.queue, 1),
@@ -339,7 +352,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ares classify: {exc}", file=sys.stderr)
         return 2
     try:
-        clf = build_classifier(primitive, cfg)
+        with slow_step(f"loading the recognition kernels and {primitive.name}'s tables (the first run on this machine "
+                       "compiles the kernels, about a minute, and builds the tables, seconds; both are cached)"):
+            clf = build_classifier(primitive, cfg)
     except ValueError as exc:  # e.g. a setting the recognition core rejects
         print(f"ares classify: cannot build the classifier of {primitive.name}: {exc}", file=sys.stderr)
         return 2

@@ -40,7 +40,17 @@ DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
 
 @dataclass
 class ControllerConfig(ServiceConfig):
-    """Behavior-based controller: performs primitives on command."""
+    """Run the behavior-based controller that performs primitives on command (paper §IV).
+
+    Answers `ares perform` requests on robot/{robot}/perform, holds the guard posture between
+    movements, and drives the simulator through robot/{robot}/joint_commands, one command per
+    joint_states frame it hears. Its events (accepted, started, finished, rejected, ...) go to
+    robot/{robot}/events.
+
+    examples:
+      ares controller
+      ares controller --primitives jab hook --max-queue 4
+    """
 
     primitives_dir: str = field(default=str(PRIMITIVES_DIR), metadata={"help": "directory of the primitive files"})
     primitives: list[str] = field(default_factory=lambda: list(DEFAULT_PRIMITIVES),

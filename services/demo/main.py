@@ -30,7 +30,6 @@ Run: ``ares demo`` · then ``.venv/bin/rerun recordings/demo-<time>/demo.rrd`` t
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -50,7 +49,7 @@ from shared.stack import REPO, Stack
 from shared import keys
 from shared.bus import BusError
 from shared.codec import CodecError, decode_joint_state, decode_message
-from shared.config import DEFAULT_ENDPOINT
+from shared.config import DEFAULT_ENDPOINT, ConfigError, load_config
 from shared.messages import ControllerEvent, PerformRequest, RecognitionResult, ServiceStats
 from shared.mocap import mocap_dir
 from shared.primitive import PRIMITIVES_DIR, Primitive
@@ -149,31 +148,61 @@ def target_inside(primitive: Primitive, rng: np.random.Generator) -> list[float]
     return (weights @ primitive.exemplar_adverbs).round(4).tolist()
 
 
+@dataclass
+class DemoConfig:
+    """Run the whole system on this machine and show what the classifiers recognized.
+
+    Starts a Zenoh router (inside this process) on --endpoint, then the simulator, the controller,
+    one classifier per primitive and the recorder, each as its own process; performs the five
+    primitives at random targets inside their exemplar ranges, each after --rest-s at the guard;
+    replays a human punch clip (--mocap); stops everything with SIGTERM and prints, per movement
+    and for the rests, the fraction of frames each classifier recognized, as a table and one JSON
+    line. Recordings and every service's log go to --out. The first run on a machine compiles
+    the numba kernels first (about a minute).
+
+    examples:
+      ares demo
+      ares demo --rounds 3 --seed 1 --out recordings/my-demo
+      ares demo --mocap ''                          # no replay
+      ares demo --endpoint tcp/127.0.0.1:7500        # another router port (one demo is running)
+    """
+
+    endpoint: str = field(default=DEFAULT_ENDPOINT, metadata={"help": "where the demo's router listens", "metavar": "EP"})
+    out: str | None = field(default=None, metadata={"help": "output folder (default: recordings/demo-<UTC time>)",
+                                                    "metavar": "DIR"})
+    mocap: str | None = field(default=None, metadata={
+        "help": f"mocap file to replay after the movements ('' = none; default: <mocap folder>/{DEFAULT_MOCAP}, "
+                "the mocap folder being $ARES_MOCAP_DIR or ../shared/mocap)", "metavar": "FILE"})
+    rest_s: float = field(default=0.5, metadata={"help": "seconds at the guard before each movement"})
+    rounds: int = field(default=1, metadata={"help": "how many times to perform the five primitives"})
+    seed: int = field(default=7, metadata={"help": "seed of the random targets"})
+    rrd: bool = field(default=True, metadata={"help": "also record into Rerun (demo.rrd); --no-rrd: MCAP only"})
+
+    def __post_init__(self) -> None:
+        if "/" not in self.endpoint:
+            raise ConfigError(f"endpoint {self.endpoint!r} must look like tcp/127.0.0.1:7447")
+        if not self.rest_s >= 0:
+            raise ConfigError("rest_s must be ≥ 0")
+        if self.rounds < 1:
+            raise ConfigError("rounds must be ≥ 1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ares demo", description=__doc__.split("\n")[0])
-    parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="where the demo's router listens")
-    parser.add_argument("--out", default=None, help="output folder (default recordings/demo-<UTC time>)")
-    parser.add_argument("--mocap", default=None,
-                        help=f"mocap file to replay ('' = none; default <mocap folder>/{DEFAULT_MOCAP})")
-    parser.add_argument("--rest-s", type=float, default=0.5, help="seconds at the guard before each movement")
-    parser.add_argument("--rounds", type=int, default=1, help="how many times to perform the five primitives")
-    parser.add_argument("--seed", type=int, default=7, help="seed of the random targets")
-    parser.add_argument("--no-rrd", action="store_true", help="record MCAP only")
-    args = parser.parse_args(argv)
+    cfg = load_config(DemoConfig, argv, prog="ares demo")
     setup_logging("INFO")
 
-    out = Path(args.out or REPO / "recordings" / f"demo-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}")
+    out = Path(cfg.out or REPO / "recordings" / f"demo-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}")
     out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(args.seed)
+    rng = np.random.default_rng(cfg.seed)
     primitives = {name: Primitive.load(PRIMITIVES_DIR / f"{name}.json") for name in PRIMITIVES}
     obs = Observations()
     summary: dict = {"out": str(out), "movements": [], "rest": None, "robot": None, "mocap": None}
     rests: list[tuple[float, float]] = []  # [guard achieved, next movement started) in sim time
 
     try:
-        stack = Stack(args.endpoint, out / "logs")
+        stack = Stack(cfg.endpoint, out / "logs")
     except zenoh.ZError as exc:
-        print(f"ares demo: cannot start the demo's router on {args.endpoint} ({exc}).\n"
+        print(f"ares demo: cannot start the demo's router on {cfg.endpoint} ({exc}).\n"
               "Is another router or demo running there? Pass --endpoint tcp/127.0.0.1:<free port>.", file=sys.stderr)
         return 2
     except BusError as exc:
@@ -186,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stack.session.declare_subscriber(keys.joint_states("ares"), obs.on_frame)
         stack.session.declare_subscriber(keys.mocap_joint_states("human"), obs.on_frame)
         stack.session.declare_subscriber(keys.service_stats("replayer", "human"), obs.on_stats)
-        record_args = ["--mcap", str(out / "demo.mcap")] + ([] if args.no_rrd else ["--rrd", str(out / "demo.rrd")])
+        record_args = ["--mcap", str(out / "demo.mcap")] + (["--rrd", str(out / "demo.rrd")] if cfg.rrd else [])
         stack.start("recorder", *record_args)
         stack.start("simulator", "--pace", "realtime")
         stack.start("controller")
@@ -200,11 +229,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
 
         last_end = -np.inf
-        for _ in range(args.rounds):
+        for _ in range(cfg.rounds):
             for name, prim in primitives.items():
                 # rest at the guard first: a stream a user sees has rests between movements
                 guard = obs.wait_event(lambda e: e.kind == "posture_achieved" and e.sim_time >= last_end, timeout=15)
-                time.sleep(args.rest_s)
+                time.sleep(cfg.rest_s)
                 target = target_inside(prim, rng)
                 reply = perform(stack.session, "ares", PerformRequest(primitive=name, target=target), timeout_s=15)
                 if reply is None or not reply.accepted:
@@ -235,7 +264,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 "frames_classified": {p: obs.classified_frames("robot", "ares", p, first, last)
                                                       for p in PRIMITIVES}}
 
-        mocap = mocap_dir() / DEFAULT_MOCAP if args.mocap is None else Path(args.mocap) if args.mocap else None
+        mocap = mocap_dir() / DEFAULT_MOCAP if cfg.mocap is None else Path(cfg.mocap) if cfg.mocap else None
         if mocap is not None and mocap.exists():
             replay = stack.start("replayer", str(mocap), "--stream", "human", instance="human")
             replay.proc.wait(timeout=120)

@@ -10,17 +10,18 @@ Run: ``ares fit models/primitives/segments/punch.json [--mocap DIR] [--output pu
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from shared import rbf
 from shared.ares import DOF_NAMES
+from shared.config import load_config
 from shared.decisions import UnstableDecisionError
 from shared.mocap import MocapFormatError, mocap_dir
 from shared.mocap.retarget import Retargeter
@@ -28,29 +29,47 @@ from shared.mocap.segments import SegmentFile, SegmentFileError, cut_segment, fi
 from shared.mocap.skeletons import SkeletonMapError
 
 
+@dataclass
+class FitConfig:
+    """Build a primitive file from segments of human motion capture.
+
+    The segment file names, per exemplar, a mocap file and a frame range, and either the adverbs
+    or an effector whose end position becomes them (see shared/mocap/segments.py). Each segment is
+    retargeted to Ares, encoded as RBF coefficients, and the primitive is written as JSON; one
+    JSON summary (exemplars, adverb ranges, RBF fit error) goes to stdout.
+
+    examples:
+      ares fit models/primitives/segments/punch.json
+      ares fit segments.json --mocap /data/mocap --output models/primitives/punch.json
+    """
+
+    segments: str = field(metadata={"help": "segment file (JSON), e.g. models/primitives/segments/punch.json",
+                                    "positional": True})
+    mocap: str | None = field(default=None, metadata={
+        "help": "folder that relative segment paths start from (default: $ARES_MOCAP_DIR, else ../shared/mocap)",
+        "metavar": "DIR"})
+    output: str | None = field(default=None, metadata={
+        "help": "primitive file to write (default: <segments dir>/<name>.primitive.json)", "metavar": "FILE"})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ares fit", description=__doc__.split("\n")[0])
-    parser.add_argument("segments", type=Path, help="segment file (JSON), e.g. models/primitives/segments/punch.json")
-    parser.add_argument("--mocap", type=Path, default=None,
-                        help=f"root of relative segment paths (default $ARES_MOCAP_DIR or {mocap_dir()})")
-    parser.add_argument("--output", type=Path, default=None,
-                        help="primitive file to write (default: <segments dir>/<name>.primitive.json)")
-    args = parser.parse_args(argv)
+    cfg = load_config(FitConfig, argv, prog="ares fit")
     logging.basicConfig(level="WARNING")
-    args.mocap = args.mocap or mocap_dir()
+    segments = Path(cfg.segments)
+    mocap = Path(cfg.mocap) if cfg.mocap else mocap_dir()
     try:
-        spec = SegmentFile.load(args.segments)
+        spec = SegmentFile.load(segments)
         rt = Retargeter()
-        primitive = fit_primitive(spec, args.mocap, rt)
+        primitive = fit_primitive(spec, mocap, rt)
     except (SegmentFileError, MocapFormatError, SkeletonMapError, UnstableDecisionError, FileNotFoundError) as exc:
         print(f"ares fit: {exc}", file=sys.stderr)
         return 2
-    out = args.output or args.segments.with_name(f"{spec.name}.primitive.json")
+    out = Path(cfg.output) if cfg.output else segments.with_name(f"{spec.name}.primitive.json")
     primitive.save(out)
     # fit error of each exemplar against its retargeted segment (eqs. 1-6 are least squares)
     errors = []
     for i, seg in enumerate(spec.segments):
-        q, times, _, _ = cut_segment(seg, spec, args.mocap, rt, where=f"segments.{i}")
+        q, times, _, _ = cut_segment(seg, spec, mocap, rt, where=f"segments.{i}")
         target = q[:, [DOF_NAMES.index(d) for d in spec.dofs]]
         fitted = primitive.exemplar_trajectory(i, rbf.normalize_time(times))
         errors.append(float(np.mean((fitted - target) ** 2)))

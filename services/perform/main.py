@@ -24,18 +24,37 @@ from shared.messages import ControllerEvent, PerformRequest
 
 @dataclass
 class PerformConfig(BusConfig):
-    """Ask the controller to perform a primitive."""
+    """Ask the controller to perform a primitive, and print its reply as one JSON line.
+
+    Without --target or --params the controller performs the primitive's default variation; a
+    target is where the primitive's effector should arrive (e.g. the left fist for the jab), in
+    metres in the world frame (x forward, y to the robot's left, z up). With --wait it also prints
+    the event that ends the movement. Exit code: 0 accepted (and finished, with --wait),
+    1 rejected or preempted, 2 nobody answered (the reason is on stderr).
+
+    examples:
+      ares perform jab
+      ares perform jab --target 0.56 0.15 1.47 --duration 0.4 --wait
+      ares perform --target 0.56 0.15 1.47 jab
+      ares perform hook --mode client --connect tcp/robot-host:7447
+    """
 
     primitive: str = field(default="", metadata={"help": "primitive name: jab, hook, elbow, shield, uppercut",
                                                  "positional": True})
-    target: list[float] = field(default_factory=list, metadata={"help": "effector target X Y Z (m, world frame)"})
-    params: list[float] = field(default_factory=list, metadata={"help": "mixing parameters (adverb values)"})
-    duration: float | None = field(default=None, metadata={"help": "duration in s (default: from the exemplars)"})
+    target: list[float] = field(default_factory=list, metadata={
+        "help": "effector target in m, world frame", "nargs": 3, "metavar": ("X", "Y", "Z")})
+    params: list[float] = field(default_factory=list, metadata={
+        "help": "mixing parameters (the primitive's adverb values) instead of a target", "nargs": "+",
+        "metavar": "VALUE"})
+    duration: float | None = field(default=None, metadata={"help": "duration in s (default: from the exemplars)",
+                                                           "metavar": "S"})
     id: str | None = field(default=None, metadata={"help": "request id (default: the controller picks one)"})
-    rest_s: float = field(default=0.0, metadata={"help": "hold the guard this long (sim s) before starting"})
-    robot: str = field(default="ares", metadata={"help": "robot id in robot/{robot}/perform"})
+    rest_s: float = field(default=0.0, metadata={"help": "hold the guard this long (sim s) before starting",
+                                                  "metavar": "S"})
+    robot: str = field(default="ares", metadata={"help": "robot id in robot/{robot}/perform", "metavar": "ID"})
     wait: bool = field(default=False, metadata={"help": "wait for the movement to finish and print that event"})
-    timeout_s: float = field(default=10.0, metadata={"help": "how long to wait for the reply and, with --wait, the end"})
+    timeout_s: float = field(default=10.0, metadata={"help": "how long to wait for the reply and, with --wait, the end",
+                                                     "metavar": "S"})
 
     def __post_init__(self) -> None:
         super().__post_init__()

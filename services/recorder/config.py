@@ -18,8 +18,24 @@ def _h(text: str, **extra) -> dict:
 
 @dataclass
 class RecorderConfig(ServiceConfig):
+    """Record everything on the bus into an MCAP file and, if asked, into Rerun.
+
+    MCAP: one topic per key; joint states as ROS 2 sensor_msgs/msg/JointState, the robot's (and
+    each mocap figure's) pose as Foxglove FrameTransforms with a SceneUpdate of its shapes, every
+    other message as JSON with its JSON Schema, so Foxglove, ROS 2 tools and `rerun mcap` open it.
+    Rerun: the robot in 3D, recognition lanes and joint plots (an .rrd file, a viewer you started,
+    or a gRPC server for viewers to connect to). SIGTERM or Ctrl-C finishes both files; a killed
+    recorder loses at most the last chunk (`ares recover` repairs the file). See docs/recorder.md.
+
+    examples:
+      ares record                                   # recordings/ares-<UTC time>.mcap
+      ares record --mcap run.mcap --rrd run.rrd
+      ares record --mcap '' --rerun-serve           # live only: rerun rerun+http://127.0.0.1:9876/proxy
+      ares record --keys 'robot/**' 'recognition/**'
+    """
+
     mcap: str = field(default="recordings/ares-{time}.mcap",
-                      metadata=_h("MCAP file to write ({time} = UTC start time; '' = no MCAP)"))
+                      metadata=_h("MCAP file to write ({time} = UTC start time; '' = no MCAP)", metavar="FILE"))
     keys: list[str] = field(default_factory=lambda: list(keys.SYSTEM_KEYS),
                             metadata=_h("key expressions to record", metavar="KEY"))
     liveliness: bool = field(default=True, metadata=_h("also record liveliness tokens (service/**) appearing and leaving"))
@@ -29,12 +45,14 @@ class RecorderConfig(ServiceConfig):
     rotate_seconds: float = field(default=0.0, metadata=_h("start a new MCAP file after this many seconds (0 = never)"))
     compression: str = field(default="zstd", metadata=_h("MCAP chunk compression", choices=sorted(COMPRESSION)))
     queue_capacity: int = field(default=200_000, metadata=_h("samples buffered per subscription before Zenoh back-pressures"))
-    rrd: str | None = field(default=None, metadata=_h("Rerun .rrd file to write ({time} = UTC start time)"))
-    rerun_connect: str | None = field(default=None, metadata=_h("stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy"))
+    rrd: str | None = field(default=None, metadata=_h("Rerun .rrd file to write ({time} = UTC start time)", metavar="FILE"))
+    rerun_connect: str | None = field(default=None, metadata=_h("stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy", metavar="URL"))
     rerun_serve: bool = field(default=False, metadata=_h("serve the Rerun stream over gRPC for viewers to connect"))
     rerun_bind: str = field(default="127.0.0.1", metadata=_h("address --rerun-serve binds to (loopback by default)"))
     rerun_port: int = field(default=9876, metadata=_h("port of --rerun-serve"))
     rerun_robot_hz: float = field(default=30.0, metadata=_h("max rate of 3D robot poses per stream in Rerun (0 = every frame)"))
+    rerun_threshold: float | None = field(default=0.5, metadata=_h(
+        "decision threshold drawn in the probability plots (the classifiers' --threshold; '' = none)", metavar="P"))
     rerun_queue: int = field(default=20_000, metadata=_h("messages waiting for Rerun before newer ones are dropped (MCAP never drops)"))
     robot_model: str = field(default="models/robots/ares.xml", metadata=_h("MuJoCo model posed from joint_states in Rerun"))
     primitives: str = field(default="models/primitives", metadata=_h("primitive files whose joints get time-series plots"))

@@ -18,7 +18,14 @@ from shared.recording.recover import RecoverError, recover
 
 @dataclass
 class RecoverConfig:
-    """Rewrite an unfinished MCAP file into a valid one."""
+    """Rewrite an MCAP file whose writer was killed into a complete, indexed one.
+
+    Keeps every complete chunk (checked by its CRC) with all schemas, channels and metadata, and
+    prints what it kept per topic; the last line is a JSON report.
+
+    examples:
+      ares recover recordings/run.mcap               # -> recordings/run.recovered.mcap
+    """
 
     input: str = field(metadata={"help": "the MCAP file to recover", "positional": True})
     output: str | None = field(default=None, metadata={"help": "where to write (default: INPUT with .recovered.mcap)"})

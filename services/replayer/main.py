@@ -42,7 +42,16 @@ log = logging.getLogger("ares.replayer")
 
 @dataclass
 class ReplayConfig(ServiceConfig):
-    """Replay a mocap file as Ares joint states."""
+    """Replay human motion capture (BVH, or ASF/AMC) as Ares joint states.
+
+    Retargets each frame to Ares's 132 DOF and publishes it on mocap/{stream}/joint_states at the
+    file's frame rate times --rate, so the classifiers judge a person's movement like the
+    robot's. Exits 0 after the last frame (unless --loop).
+
+    examples:
+      ares replay ../shared/mocap/cmu/asfamc/02_05.amc --stream cmu
+      ares replay punch.bvh --stream human --rate 0.5 --start 100 --end 400
+    """
 
     file: str | None = field(default=None, metadata={"help": "mocap file (.bvh, or .amc with its .asf beside it), "
                                                               "or a recording (.mcap)", "positional": True})

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from shared.bus import open_session, zenoh_config
-from shared.config import DEFAULT_ENDPOINT, BusConfig, load_config
+from shared.config import DEFAULT_ENDPOINT, BusConfig, endpoint, load_config
 from shared.service import setup_logging
 
 log = logging.getLogger("ares.router")
@@ -23,11 +23,27 @@ log = logging.getLogger("ares.router")
 
 @dataclass
 class RouterConfig(BusConfig):
-    mode: str = field(default="router", metadata={"help": "Zenoh mode (router)"})
-    connect: list[str] = field(default_factory=list, metadata={"help": "other routers to connect to"})
+    """Run a Zenoh router: the meeting point every service connects to.
+
+    By default it listens on tcp/127.0.0.1:7447, so only programs on this host reach it. To let
+    services on other hosts join, listen on an address they can reach and start them in client
+    mode (docs/bus.md, docs/deploy.md). In a deployment the eclipse/zenoh image plays this part
+    (compose.yaml); this one runs in a Python process, with nothing to install.
+
+    examples:
+      ares router
+      ares router --listen tcp/0.0.0.0:7447
+      ares router --connect tcp/10.0.0.1:7447     # a second router on this host, joined to another
+    """
+
+    mode: str = field(default="router", metadata={"help": "Zenoh mode (a router)"})
+    connect: list[str] = field(default_factory=list, metadata={"help": "other routers to connect to",
+                                                               "metavar": "EP", "parse": endpoint})
     listen: list[str] | None = field(default=None, metadata={
-        "help": f"endpoints to listen on (default {DEFAULT_ENDPOINT}: this host only; the --zenoh-config file's if it sets them)"})
-    log_level: str = field(default="INFO", metadata={"help": "logging level"})
+        "help": f"endpoints to listen on (default {DEFAULT_ENDPOINT}: this host only; the --zenoh-config file's "
+                "if it sets them)", "metavar": "EP", "parse": endpoint})
+    log_level: str = field(default="INFO", metadata={"help": "logging level: DEBUG, INFO, WARNING or ERROR",
+                                                     "metavar": "LEVEL"})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

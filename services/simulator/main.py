@@ -44,7 +44,18 @@ FRAME0_REPEAT_S = 0.2  # in lockstep, frame 0 is published again this often unti
 
 @dataclass
 class SimConfig(ServiceConfig):
-    """Ares MuJoCo simulator service."""
+    """Simulate Ares, the 132-DOF humanoid, in MuJoCo on the bus.
+
+    Takes joint targets on robot/{robot}/joint_commands, steps the physics and publishes every
+    joint's position and velocity on robot/{robot}/joint_states at --rate-hz, stamped with sim
+    time. --pace realtime follows the wall clock; --pace fast runs as fast as the machine allows.
+    Sim time starts when something subscribes to joint_states (or after --wait-subscriber-s).
+
+    examples:
+      ares sim
+      ares sim --pace fast --duration-s 10
+      ares sim --mode client --connect tcp/router-host:7447
+    """
 
     rate_hz: float = field(default=100.0, metadata={"help": "joint_states publish rate in sim time, Hz"})
     pace: str = field(default="realtime", metadata={"help": "realtime (paced to the wall clock) or fast (as fast as possible)",

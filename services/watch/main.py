@@ -33,7 +33,16 @@ from shared.messages import RecognitionResult
 
 @dataclass
 class WatchConfig(BusConfig):
-    """Live table of recognition results."""
+    """Show a live table of recognition results: one row per stream and primitive.
+
+    Each row: P(C|X), the log-likelihood ratio, the decision, the phase, the last frame's seq and
+    time, the result rate and how often the decision changed. Ctrl-C (or --duration-s) stops.
+
+    examples:
+      ares watch
+      ares watch --stream robot/ares --primitive jab hook
+      ares watch --duration-s 5 --plain
+    """
 
     stream: list[str] = field(default_factory=list, metadata={"help": "streams to show as source/stream, e.g. robot/ares (default: all)"})
     primitive: list[str] = field(default_factory=list, metadata={"help": "primitives to show (default: all)"})
