@@ -56,7 +56,17 @@ def zenoh_config(bus: BusConfig) -> zenoh.Config:
     if bus.listen is not None or not _sets_listen(conf):
         conf.insert_json5("listen/endpoints", json.dumps(bus.listen_endpoints()))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus.multicast_scouting)))
+    # Every sample carries its publisher's time (a hybrid logical clock): the recorder's log time,
+    # right even for samples it takes from a backlog (docs/recorder.md).
+    conf.insert_json5("timestamping/enabled", "true")
     return conf
+
+
+def sample_time_ns(sample: zenoh.Sample, fallback_ns: int) -> int:
+    """When a sample was published, ns since the Unix epoch: its Zenoh timestamp (the publisher's
+    hybrid logical clock), else ``fallback_ns``."""
+    stamp = sample.timestamp
+    return fallback_ns if stamp is None else stamp.get_time_as_ntp64().as_nanos()
 
 
 def _sets_listen(conf: zenoh.Config) -> bool:

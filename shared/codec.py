@@ -10,6 +10,11 @@ The semantics follow ROS ``sensor_msgs/JointState``: names, positions (rad), opt
 Commands, replies, events and results are JSON objects validated by the pydantic models of
 :mod:`shared.messages`; :func:`encode_message` and :func:`decode_message` are the only way in and out.
 
+Every payload says what it is in its Zenoh encoding, so generic Zenoh tools can tell JSON from
+binary: :data:`JOINT_FRAME_ENCODING` (``application/vnd.ares.joint-frame``, Zenoh carries a name it
+does not predefine as itself) for joint frames, :func:`json_encoding` (``application/json;<Schema>``,
+the schema named as in ``shared/schemas/``) for messages. Publishers set them once, at declaration.
+
 Usage::
 
     payload = encode_joint_state(JointState(names, positions, stamp=sim_time, seq=i, stream="ares"))
@@ -26,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import TypeVar
 
 import numpy as np
+import zenoh
 from pydantic import BaseModel, ValidationError
 
 from shared.jsonmodel import format_validation_error
@@ -44,6 +50,8 @@ _U8 = struct.Struct("<B")
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 MAX_JOINTS = 4096
+#: The Zenoh encoding of a binary joint frame (state or command), this module's format.
+JOINT_FRAME_ENCODING = zenoh.Encoding("application/vnd.ares.joint-frame")
 
 
 class CodecError(ValueError):
@@ -278,6 +286,11 @@ def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfini
 
 # --------------------------------------------------------------------------------- JSON messages
 M = TypeVar("M", bound=BaseModel)
+
+
+def json_encoding(cls: type[BaseModel]) -> zenoh.Encoding:
+    """The Zenoh encoding of a JSON message type: ``application/json;<schema name>``."""
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(cls.__name__)
 
 
 def encode_message(message: BaseModel) -> bytes:

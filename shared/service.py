@@ -27,7 +27,7 @@ import zenoh
 
 from shared import keys
 from shared.bus import BusError, ReachabilityWatch, open_session, unreachable_hint
-from shared.codec import encode_message
+from shared.codec import encode_message, json_encoding
 from shared.config import ServiceConfig
 from shared.messages import ErrorReport, ServiceStats
 
@@ -84,8 +84,9 @@ class Service:
         watch = ReachabilityWatch(self.session, self.config, self.log, self.config.warn_no_peer_s).start()
         try:
             self._token = self.session.liveliness().declare_token(keys.service_token(self.name, self.instance))
-            self._error_pub = self.session.declare_publisher(self.errors_key)
-            self._stats_pub = self.session.declare_publisher(keys.service_stats(self.name, self.instance))
+            self._error_pub = self.session.declare_publisher(self.errors_key, encoding=json_encoding(ErrorReport))
+            self._stats_pub = self.session.declare_publisher(keys.service_stats(self.name, self.instance),
+                                                             encoding=json_encoding(ServiceStats))
             self.start()
             self.log.info("%s %s running", self.name, self.instance)
             next_stats = time.monotonic() + self.config.stats_period_s

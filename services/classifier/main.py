@@ -33,7 +33,8 @@ from shared.config import ConfigError, ServiceConfig, load_config
 from shared.primitive import Primitive, PrimitiveFileError, primitive_names, resolve_primitive
 from shared.progress import slow_step
 from shared.service import Service
-from shared.codec import CodecError
+from shared.codec import CodecError, json_encoding
+from shared.messages import DecisionEvent, RecognitionResult
 from shared.streams import (LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block,
                             decode_single, error_code, split_segments)
 
@@ -227,7 +228,8 @@ class ClassifierService(Service):
                               f"{key} is ignored until one goes idle", key)
             return None
         state.extra["encoder"] = ResultEncoder(source, stream, self.primitive, self.clf.n)
-        state.extra["results"] = self.session.declare_publisher(result_key, congestion_control=self._congestion)
+        state.extra["results"] = self.session.declare_publisher(result_key, congestion_control=self._congestion,
+                                                                encoding=json_encoding(RecognitionResult))
         state.extra["events_key"] = keys.recognition_events(source, stream, self.primitive)
         self.log.info("new stream %s/%s", source, stream)
         return state
@@ -286,7 +288,8 @@ class ClassifierService(Service):
         events = state.extra.get("events")
         if events is None:
             events = state.extra["events"] = self.session.declare_publisher(state.extra["events_key"],
-                                                                            congestion_control=self._congestion)
+                                                                            congestion_control=self._congestion,
+                                                                            encoding=json_encoding(DecisionEvent))
         events.put(payload)
         self.counters["events_published"] += 1
 

@@ -24,14 +24,14 @@ import numpy as np
 import zenoh
 
 from shared import ares, keys
-from shared.codec import (CodecError, JointCommand, LayoutAnnouncer, decode_joint_state, encode_joint_command,
-                          encode_message)
+from shared.codec import (JOINT_FRAME_ENCODING, CodecError, JointCommand, LayoutAnnouncer, decode_joint_state,
+                          encode_joint_command, encode_message, json_encoding)
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.control.controller import Controller
 from shared.control.feedforward import InverseDynamicsFeedforward
 from shared.control.posture import DefensivePosture, Posture, PostureFileError
 from shared.control.primitive_module import PlanSettings, PrimitiveModule
-from shared.messages import PerformRequest
+from shared.messages import ControllerEvent, PerformReply, PerformRequest
 from shared.primitive import PRIMITIVES_DIR, Primitive, PrimitiveFileError
 from shared.service import Service
 
@@ -123,8 +123,8 @@ class ControllerService(Service):
         self._cmd_pub = self._event_pub = self._sub = self._queryable = None
 
     def start(self) -> None:
-        self._cmd_pub = self.session.declare_publisher(self.command_key)
-        self._event_pub = self.session.declare_publisher(self.events_key)
+        self._cmd_pub = self.session.declare_publisher(self.command_key, encoding=JOINT_FRAME_ENCODING)
+        self._event_pub = self.session.declare_publisher(self.events_key, encoding=json_encoding(ControllerEvent))
         self._sub = self.session.declare_subscriber(self.state_key, self._on_state)
         self._queryable = self.session.declare_queryable(self.perform_key, self._on_perform)
         self.log.info("serving %s with %s; ticking on %s", self.perform_key,
@@ -166,7 +166,7 @@ class ControllerService(Service):
             out = self.controller.submit(payload)
             if out.command is not None:  # started at once: the first command goes out now
                 self._send_command(out.command, out.stamp)
-            query.reply(self.perform_key, encode_message(out.reply))
+            query.reply(self.perform_key, encode_message(out.reply), encoding=json_encoding(PerformReply))
             self._send_events(out.events)
         if out.reply.accepted:
             self.counters["accepted"] += 1

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from shared import ares, keys
-from shared.codec import JointState, LayoutAnnouncer, encode_joint_state
+from shared.codec import JOINT_FRAME_ENCODING, JointState, LayoutAnnouncer, encode_joint_state
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.mocap import MocapFormatError, read_motion
 from shared.mocap.retarget import Retargeted, Retargeter
@@ -141,7 +141,7 @@ class Replayer(Service):
         self._next_progress = 0.0
 
     def start(self) -> None:
-        self._pub = self.session.declare_publisher(self.key)
+        self._pub = self.session.declare_publisher(self.key, encoding=JOINT_FRAME_ENCODING)
         self._wait_until = time.monotonic() + self.cfg.wait_subscriber_s
         self.gauges["frames_in_clip"] = float(self.clip.frame_count)
         log.info("replaying %s (%d frames at %.4g fps x %.3g) on %s", self.source, self.clip.frame_count,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 
 from shared import keys
-from shared.codec import decode_message, encode_message
+from shared.codec import decode_message, encode_message, json_encoding
 from shared.messages import PerformReply, PerformRequest
 
 RETRY_S = 0.05
@@ -24,7 +24,8 @@ def perform(session, robot: str, request: PerformRequest | bytes, timeout_s: flo
     while True:
         # A session that has just connected may not know the controller's queryable yet: the get
         # then ends at once with no reply (the request reached nobody), so it is safe to retry.
-        for reply in session.get(keys.perform(robot), payload=payload, timeout=max(0.01, deadline - time.monotonic())):
+        for reply in session.get(keys.perform(robot), payload=payload, encoding=json_encoding(PerformRequest),
+                                 timeout=max(0.01, deadline - time.monotonic())):
             if reply.ok is not None:
                 return decode_message(PerformReply, reply.ok.payload.to_bytes())
         if time.monotonic() + RETRY_S >= deadline:

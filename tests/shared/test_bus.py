@@ -143,3 +143,35 @@ def test_perform_says_plainly_why_nobody_answered(endpoint):
         router.close()
     assert run.returncode == 2, run.stdout + run.stderr
     assert "no Zenoh peer reached, only router " in json.loads(run.stdout)["reason"], run.stdout
+
+
+def test_samples_carry_their_publish_time_and_what_their_payload_is(router):
+    """Every session stamps what it publishes (the recorder's log time) and publishers name their
+    payload's encoding, so a generic Zenoh tool can tell JSON from a binary joint frame."""
+    import time
+
+    import zenoh
+
+    from shared.bus import sample_time_ns
+    from shared.codec import JOINT_FRAME_ENCODING, json_encoding
+    from shared.messages import ControllerEvent
+
+    got = []
+    with ExitStack() as stack:
+        sub_session = stack.enter_context(open_session(client_config(router)))
+        pub_session = stack.enter_context(open_session(client_config(router)))
+        sub_session.declare_subscriber("t/**", lambda s: got.append((s, time.time_ns())))
+        frames = pub_session.declare_publisher("t/frames", encoding=JOINT_FRAME_ENCODING)
+        events = pub_session.declare_publisher("t/events", encoding=json_encoding(ControllerEvent))
+        assert wait_for(lambda: frames.matching_status.matching and events.matching_status.matching, 10)
+        before = time.time_ns()
+        frames.put(b"AJ")
+        events.put(b"{}")
+        assert wait_for(lambda: len(got) == 2, 10)
+    by_key = {str(s.key_expr): (s, received) for s, received in got}
+    assert str(by_key["t/frames"][0].encoding) == "application/vnd.ares.joint-frame"
+    assert str(by_key["t/events"][0].encoding) == "application/json;ControllerEvent"
+    for sample, received in by_key.values():
+        assert sample.timestamp is not None
+        assert before - 1e8 <= sample_time_ns(sample, 0) <= received  # the publisher's clock, at put
+    assert sample_time_ns(type("Unstamped", (), {"timestamp": None})(), 42) == 42
