@@ -58,6 +58,24 @@ def rotation_xyz(qx: float, qy: float, qz: float) -> np.ndarray:
     return rx @ ry @ rz
 
 
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a ⊗ b of quaternions (w, x, y, z), broadcast over leading axes."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors v rotated by unit quaternions q (w, x, y, z), broadcast over leading axes."""
+    q = np.asarray(q, dtype=float)
+    w, u = q[..., :1], q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
 class Robot:
     """Forward kinematics of Ares on a private MjData (not thread-safe: one instance per thread)."""
 
@@ -76,6 +94,7 @@ class Robot:
         self._last_q: np.ndarray | None = None
         self._com_done = False
         self._site_ids: dict[str, int] = {}
+        self._subset_index: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, free_floating: bool = False) -> Robot:
@@ -100,6 +119,19 @@ class Robot:
     def zero(self) -> np.ndarray:
         """The zero pose (T-pose) joint vector."""
         return np.zeros(self.dof_count)
+
+    def joint_vector(self, names: Sequence[str], positions: np.ndarray) -> np.ndarray:
+        """The joint vector of a frame that names a subset of DOFs in any order (unknown names are
+        ignored, DOFs it leaves out are zero); the index map is cached per names tuple."""
+        key = tuple(names)
+        cached = self._subset_index.get(key)
+        if cached is None:
+            known = [(i, self._index[n]) for i, n in enumerate(key) if n in self._index]
+            cached = self._subset_index[key] = (np.array([i for i, _ in known], dtype=np.intp),
+                                                np.array([j for _, j in known], dtype=np.intp))
+        q = self.zero()
+        q[cached[1]] = np.asarray(positions)[cached[0]]
+        return q
 
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Per-DOF bool: inside [lo - tol, hi + tol]."""
@@ -135,6 +167,11 @@ class Robot:
         """(positions (nbody, 3), rotations (nbody, 3, 3)) in world, body 0 is the world."""
         self._kinematics(q)
         return self.data.xpos.copy(), self.data.xmat.reshape(-1, 3, 3).copy()
+
+    def body_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (nbody, 3), quaternions (nbody, 4) as w, x, y, z) in world, body 0 is the world."""
+        self._kinematics(q)
+        return self.data.xpos.copy(), self.data.xquat.copy()
 
     def geom_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(positions (ngeom, 3), rotations (ngeom, 3, 3)) of every geom in world (for drawing)."""

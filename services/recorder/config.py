@@ -54,7 +54,11 @@ class RecorderConfig(ServiceConfig):
     rerun_threshold: float | None = field(default=0.5, metadata=_h(
         "decision threshold drawn in the probability plots (the classifiers' --threshold; '' = none)", metavar="P"))
     rerun_queue: int = field(default=20_000, metadata=_h("messages waiting for Rerun before newer ones are dropped (MCAP never drops)"))
-    robot_model: str = field(default="models/robots/ares.xml", metadata=_h("MuJoCo model posed from joint_states in Rerun"))
+    foxglove: bool = field(default=True, metadata=_h(
+        "write each figure's pose (foxglove.FrameTransforms) and shapes (foxglove.SceneUpdate) for Foxglove's 3D panel"))
+    foxglove_hz: float = field(default=30.0, metadata=_h("max rate of those poses per stream, per second (0 = every frame)"))
+    robot_model: str = field(default="models/robots/ares.xml", metadata=_h(
+        "MuJoCo model posed from joint_states (Rerun, Foxglove)", metavar="FILE"))
     primitives: str = field(default="models/primitives", metadata=_h("primitive files whose joints get time-series plots"))
     plot_dofs: list[str] = field(default_factory=list, metadata=_h("extra DOFs to plot (default: the primitives' DOFs)", metavar="DOF"))
 
@@ -79,8 +83,8 @@ class RecorderConfig(ServiceConfig):
             raise ConfigError("queue_capacity and rerun_queue must be ≥ 1")
         if not 0 < self.rerun_port < 65536:
             raise ConfigError(f"rerun_port must be a TCP port, got {self.rerun_port}")
-        if self.rerun_robot_hz < 0:
-            raise ConfigError("rerun_robot_hz must be ≥ 0")
+        if self.rerun_robot_hz < 0 or self.foxglove_hz < 0:
+            raise ConfigError("rerun_robot_hz and foxglove_hz must be ≥ 0")
         if not (self.mcap or self.rrd or self.rerun_connect or self.rerun_serve):
             raise ConfigError("nothing to record into: give --mcap, --rrd, --rerun-connect or --rerun-serve")
 

@@ -21,7 +21,10 @@ from importlib.metadata import PackageNotFoundError, version
 import zenoh
 
 from services.recorder.config import RecorderConfig, expand
+from shared import ros2
+from shared.bus import sample_time_ns
 from shared.config import load_config
+from shared.recording.figures import resolve
 from shared.recording.mcap_sink import McapSink, McapWriterThread
 from shared.recording.topics import Decoded, Decoder
 from shared.service import Service
@@ -59,6 +62,8 @@ class Recorder(Service):
         self.rerun = None  # shared.recording.rerun_log.RerunThread when enabled
         self.started_wall = time.time()
         self._last_seq: dict[str, int] = {}
+        self.foxglove = None  # shared.recording.foxglove.FoxgloveScene when MCAP and --foxglove
+        self._channel_metadata: dict[str, dict[str, str]] = {}
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -72,6 +77,8 @@ class Recorder(Service):
                             rotate_seconds=cfg.rotate_seconds, compression=cfg.compression, metadata=meta)
             self.writer = McapWriterThread(sink)
             self.writer.start()
+            if cfg.foxglove:
+                self.foxglove = self._foxglove_scene(cfg)
         self._warn_overlaps(cfg.keys)
         for key in cfg.keys:
             sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(cfg.queue_capacity))
@@ -95,6 +102,16 @@ class Recorder(Service):
         self.log.info("recording %s into %s", ", ".join(cfg.keys),
                       ", ".join(str(x) for x in (self.writer.sink.path if self.writer else None,
                                                  cfg.rrd, cfg.rerun_connect) if x) or "Rerun (serve)")
+
+    def _foxglove_scene(self, cfg: RecorderConfig):
+        from shared.recording.foxglove import FoxgloveScene
+        from shared.robot import Robot
+
+        try:
+            return FoxgloveScene(Robot.load(resolve(cfg.robot_model)), hz=cfg.foxglove_hz)
+        except Exception as exc:  # a missing or broken model: record anyway, without the 3D robot
+            self.log.warning("cannot load robot model %s (%s): no robot for Foxglove's 3D panel", cfg.robot_model, exc)
+            return None
 
     def _warn_overlaps(self, key_list: Sequence[str]) -> None:
         exprs = [zenoh.KeyExpr(k) for k in key_list]
@@ -149,7 +166,9 @@ class Recorder(Service):
         return got
 
     def handle_sample(self, sample: zenoh.Sample) -> None:
-        now = time.time_ns()
+        # Log time: when the sample was published (its Zenoh timestamp), not when this loop got to
+        # it, so a backlog (the first seconds, a burst) keeps its real spacing.
+        now = sample_time_ns(sample, time.time_ns())
         key = str(sample.key_expr)
         if sample.kind == DELETE:
             from shared.recording.topics import raw
@@ -162,7 +181,9 @@ class Recorder(Service):
             self.report_error(rec.error, rec.detail, key)
         else:
             self._check_gap(key, getattr(rec.value, "seq", None))
-        self.emit(rec, now)
+            if self.foxglove is not None and rec.schema == ros2.JOINT_STATE:
+                rec.extra += tuple(self.foxglove.records(key, rec.value, now))
+        self.emit(rec, now, self._metadata(rec.topic, sample))
 
     def _check_gap(self, key: str, seq: int | None) -> None:
         """Count frames missing before this one (seq jumps): what Zenoh dropped upstream, or what the
@@ -174,9 +195,16 @@ class Recorder(Service):
             self.counters["seq_gaps"] += seq - last - 1
         self._last_seq[key] = seq
 
-    def emit(self, rec: Decoded, log_ns: int) -> None:
+    def _metadata(self, topic: str, sample: zenoh.Sample) -> dict[str, str]:
+        """Channel metadata of a bus topic: the Zenoh encoding its first sample had."""
+        meta = self._channel_metadata.get(topic)
+        if meta is None:
+            meta = self._channel_metadata[topic] = {"zenoh_encoding": str(sample.encoding)}
+        return meta
+
+    def emit(self, rec: Decoded, log_ns: int, metadata: dict[str, str] | None = None) -> None:
         if self.writer is not None:
-            self.writer.put(rec, log_ns)
+            self.writer.put(rec, log_ns, metadata)
         if self.rerun is not None:
             self.rerun.put(rec, log_ns)
 

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from shared import ares, keys
-from shared.codec import (CodecError, JointState, LayoutAnnouncer, NonFiniteError, UnknownLayoutError,
+from shared import ares, keys, ros2
+from shared.codec import (JOINT_FRAME_ENCODING, CodecError, JointState, LayoutAnnouncer, NonFiniteError, UnknownLayoutError,
                           decode_joint_command, encode_joint_state)
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.service import Service
@@ -54,6 +54,7 @@ class SimConfig(ServiceConfig):
     examples:
       ares sim
       ares sim --pace fast --duration-s 10
+      ares sim --ros-key ares/joint_states          # also as sensor_msgs/msg/JointState for ROS 2
       ares sim --mode client --connect tcp/router-host:7447
     """
 
@@ -71,6 +72,10 @@ class SimConfig(ServiceConfig):
         "help": "step only when the controller's command for the last published frame has arrived (overrides pace)"})
     lockstep_timeout_s: float = field(default=2.0, metadata={
         "help": "in lockstep, step on anyway after waiting this long for a frame's command (counted)"})
+    ros_key: str | None = field(default=None, metadata={
+        "help": "also publish every frame as ROS 2 sensor_msgs/msg/JointState (CDR) on this key, e.g. "
+                "ares/joint_states, which zenoh-bridge-ros2dds offers as the ROS topic /ares/joint_states",
+        "metavar": "KEY"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -86,6 +91,13 @@ class SimConfig(ServiceConfig):
             raise ConfigError("wait_subscriber_s must be ≥ 0")
         if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0):
             raise ConfigError(f"lockstep_timeout_s must be > 0, got {self.lockstep_timeout_s}")
+        if self.ros_key is not None:
+            try:
+                if "*" in self.ros_key or "$" in self.ros_key:
+                    raise zenoh.ZError("a key to publish on has no wildcards")
+                zenoh.KeyExpr(self.ros_key)
+            except zenoh.ZError as exc:
+                raise ConfigError(f"ros_key: {self.ros_key!r} is not a Zenoh key to publish on ({exc})") from None
 
 
 class Simulator(Service):
@@ -104,6 +116,7 @@ class Simulator(Service):
         self.announce = LayoutAnnouncer(every=max(1, round(config.names_every_s * config.rate_hz)))
         self.frame = 0
         self.pacer: Pacer | None = None
+        self._ros_pub = None
         self._pub = None
         self._sub = None
         self._count_lock = threading.Lock()
@@ -123,8 +136,13 @@ class Simulator(Service):
         # real time must never stall the physics, so it drops under congestion (the default).
         unpaced = self.cfg.pace == "fast" or self.cfg.lockstep
         congestion = zenoh.CongestionControl.BLOCK if unpaced else zenoh.CongestionControl.DROP
-        self._pub = self.session.declare_publisher(self.state_key, congestion_control=congestion)
+        self._pub = self.session.declare_publisher(self.state_key, congestion_control=congestion,
+                                                   encoding=JOINT_FRAME_ENCODING)
         self._sub = self.session.declare_subscriber(self.command_key, self._on_command)
+        if self.cfg.ros_key:
+            self._ros = ros2.JointStateCdr()
+            self._ros_pub = self.session.declare_publisher(self.cfg.ros_key, congestion_control=congestion,
+                                                           encoding=ros2.ZENOH_ENCODING)
         self.log.info("simulating %s: %d DOF, timestep %g s, publishing %s at %g Hz, pace %s%s",
                       self.cfg.robot, len(self.physics.dof_names), self.physics.timestep, self.state_key,
                       self.cfg.rate_hz, "lockstep" if self.cfg.lockstep else self.cfg.pace,
@@ -237,6 +255,8 @@ class Simulator(Service):
         state = JointState(self.physics.dof_names, positions, velocities if self.cfg.velocities else None,
                            stamp=self.physics.time, seq=self.frame, stream=self.cfg.robot)
         self._pub.put(encode_joint_state(state, names_inline=self.announce(ares.LAYOUT_ID)))
+        if self._ros_pub is not None:
+            self._ros_pub.put(self._ros.encode(state.stamp, state.names, state.positions, state.velocities))
         self.counters["published"] += 1
 
     def shutdown(self) -> None:
@@ -244,6 +264,8 @@ class Simulator(Service):
             self._sub.undeclare()
         if self._pub is not None:
             self._pub.undeclare()
+        if self._ros_pub is not None:
+            self._ros_pub.undeclare()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

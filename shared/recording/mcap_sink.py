@@ -29,7 +29,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from shared.recording.records import schema_bytes
+from shared.recording.records import mcap_schema
 from shared.recording.topics import Decoded
 
 log = logging.getLogger(__name__)
@@ -103,6 +103,7 @@ class McapSink:
         self._writer: Writer | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
+        self._latched: dict[tuple[str, str], tuple[bytes, int, int, int, dict[str, str] | None]] = {}
         self._pending_bytes = 0
         self._pending_since = 0.0
         self._part_messages = 0
@@ -137,6 +138,8 @@ class McapSink:
         self._opened_at = self._clock()
         self.stats.files.append(path)
         log.info("recording into %s", path)
+        for (topic, schema), (data, log_ns, publish_ns, sequence, metadata) in self._latched.items():
+            self.write(topic, schema, data, log_ns=log_ns, publish_ns=publish_ns, sequence=sequence, metadata=metadata)
 
     def _finish_file(self) -> None:
         assert self._writer is not None and self._file is not None
@@ -151,21 +154,28 @@ class McapSink:
         self._open_next()
 
     # ------------------------------------------------------------------ writing
-    def _channel(self, topic: str, schema: str) -> int:
+    def _channel(self, topic: str, schema: str, metadata: dict[str, str] | None = None) -> int:
         key = (topic, schema)
         cid = self._channels.get(key)
         if cid is None:
+            form = mcap_schema(schema)
             sid = self._schemas.get(schema)
             if sid is None:
-                sid = self._schemas[schema] = self._writer.register_schema(schema, "jsonschema", schema_bytes(schema))
-            cid = self._channels[key] = self._writer.register_channel(topic, "json", sid)
+                sid = self._schemas[schema] = self._writer.register_schema(schema, form.encoding, form.data)
+            cid = self._channels[key] = self._writer.register_channel(topic, form.message_encoding, sid, metadata or {})
         return cid
 
-    def write(self, topic: str, schema: str, data: bytes, *, log_ns: int, publish_ns: int, sequence: int = 0) -> None:
-        """Append one message (JSON ``data`` of record type ``schema``) to the current chunk."""
+    def write(self, topic: str, schema: str, data: bytes, *, log_ns: int, publish_ns: int, sequence: int = 0,
+              latched: bool = False, metadata: dict[str, str] | None = None) -> None:
+        """Append one message (``data`` of record type ``schema``) to the current chunk. A ``latched``
+        message is also written again at the start of every file this sink rotates to (e.g. a
+        figure's scene, which later messages only move). ``metadata`` goes on the topic's channel
+        when this message creates it."""
         if self._writer is None:
             raise RuntimeError("McapSink is closed")
-        cid = self._channel(topic, schema)
+        if latched:
+            self._latched[(topic, schema)] = (data, log_ns, publish_ns, sequence, metadata)
+        cid = self._channel(topic, schema, metadata)
         if self._pending_bytes == 0:
             self._pending_since = self._clock()
         self._writer.add_message(cid, log_time=log_ns, data=data, publish_time=publish_ns, sequence=sequence)
@@ -210,22 +220,26 @@ class McapWriterThread(threading.Thread):
     def __init__(self, sink: McapSink) -> None:
         super().__init__(name="mcap-writer", daemon=True)
         self.sink = sink
-        self.queue: deque[tuple[Decoded, int]] = deque()
+        self.queue: deque[tuple[Decoded, int, dict[str, str] | None]] = deque()
         self.wake = threading.Event()
         self.stopping = threading.Event()
         self.error: BaseException | None = None
 
-    def put(self, rec: Decoded, log_ns: int) -> None:
-        self.queue.append((rec, log_ns))
+    def put(self, rec: Decoded, log_ns: int, metadata: dict[str, str] | None = None) -> None:
+        """Queue a record (and its ``extra``); ``metadata`` is for its channel, used when it creates one."""
+        self.queue.append((rec, log_ns, metadata))
 
     def run(self) -> None:
         q, sink = self.queue, self.sink
         try:
             while True:
                 while q:
-                    rec, log_ns = q.popleft()
+                    rec, log_ns, metadata = q.popleft()
                     sink.write(rec.topic, rec.schema, rec.data, log_ns=log_ns, publish_ns=rec.publish_ns,
-                               sequence=rec.sequence)
+                               sequence=rec.sequence, latched=rec.latched, metadata=metadata)
+                    for extra in rec.extra:
+                        sink.write(extra.topic, extra.schema, extra.data, log_ns=log_ns, publish_ns=extra.publish_ns,
+                                   sequence=extra.sequence, latched=extra.latched)
                 sink.tick()
                 if self.stopping.is_set() and not q:
                     break

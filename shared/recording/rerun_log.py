@@ -6,14 +6,16 @@ Entity paths (``{src}/{stream}`` is ``robot/ares`` or ``mocap/<name>``):
 |---|---|
 | ``/world/{src}/{stream}/{boxes,capsules,ellipsoids}`` | the Ares geoms posed from that stream's joint_states; mocap streams stand beside the robot |
 | ``/joints/{src}/{stream}/{primitive}`` | time series of the DOFs that primitive uses (one line per DOF) |
-| ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1], one lane per primitive and stream |
+| ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1]; one plot per stream, one line per primitive |
+| ``/recognition/{src}/{stream}/threshold`` | the decision threshold, drawn in that plot |
 | ``/world/{src}/{stream}/prediction/{primitive}`` | the effector's predicted path (from Prediction messages) |
 | ``/world/{src}/{stream}/prediction/{primitive}/end`` | the effector's predicted end position (a point; larger once final) |
 | ``/world/{src}/{stream}/observed/{primitive}`` | the effector's observed path since the predicted movement began |
 | ``/log/events/{robot}``, ``/log/decisions/…``, ``/log/errors``, ``/log/services``, ``/log/raw`` | text logs |
 
-Timelines: ``wall_time`` (receive time) on everything; ``sim_time`` for the robot's messages
-(their sim clock) and ``source_time`` for mocap streams (the file's clock).
+Timelines: ``wall_time`` on everything (the sample's Zenoh timestamp, ≈ when it was published),
+the one timeline robot and mocap figures share and the blueprint selects; besides it ``sim_time``
+for the robot's messages (their sim clock) and ``source_time`` for mocap streams (the file's clock).
 
 Usage::
 
@@ -36,12 +38,27 @@ import rerun.blueprint as rrb
 
 from shared.codec import JointCommand, JointState
 from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionResult
+from shared.recording.figures import FigurePlaces, resolve
 from shared.recording.records import LivelinessRecord
 from shared.recording.topics import Decoded, RAW_PREFIX
 
 log = logging.getLogger(__name__)
 APP_ID = "ares"
-MOCAP_SPACING_M = 1.2  # mocap copies stand this far apart along +y, beside the robot at y = 0
+#: The timeline every entity is on (robot, mocap, recognition, logs): the blueprint selects it.
+TIMELINE = "wall_time"
+#: Plots show the last this many seconds up to the time cursor ...
+PLOT_WINDOW_S = 20.0
+#: ... and this many seconds after it, always empty: the legend sits there, over no data.
+LEGEND_ROOM_S = 5.0
+#: One colour per primitive, the same in every stream's plot; other names get the palette in turn.
+PRIMITIVE_COLORS = {"jab": (230, 75, 60), "hook": (60, 130, 230), "elbow": (70, 190, 90),
+                    "shield": (175, 100, 220), "uppercut": (240, 165, 30)}
+PALETTE = ((0, 190, 200), (220, 90, 170), (150, 150, 60), (120, 120, 255))
+THRESHOLD_COLOR = (170, 170, 170)
+#: Ares faces +x with its left towards +y (mocap figures stand there): the camera looks from the
+#: robot's front-right at a point between the robot and the first mocap figure, framing both whole.
+EYE_POSITION = (2.5, -1.9, 1.5)
+EYE_TARGET = (0.0, 0.6, 0.92)
 
 
 def load_primitive_info(directory: str | Path) -> dict[str, tuple[list[str], str | None]]:
@@ -64,31 +81,45 @@ def load_primitive_dofs(directory: str | Path) -> dict[str, list[str]]:
     return {name: dofs for name, (dofs, _) in load_primitive_info(directory).items()}
 
 
+def primitive_color(name: str, index: int) -> tuple[int, int, int]:
+    return PRIMITIVE_COLORS.get(name, PALETTE[index % len(PALETTE)])
+
+
+def _window() -> dict:
+    """A plot's time window: data from PLOT_WINDOW_S before the cursor up to it, and an x axis that
+    runs LEGEND_ROOM_S past it, so the legend in the right corner never covers a line."""
+    cursor = rrb.TimeRangeBoundary.cursor_relative
+    return dict(time_ranges=rrb.VisibleTimeRange(TIMELINE, start=cursor(seconds=-PLOT_WINDOW_S), end=cursor()),
+                axis_x=rrb.TimeAxis(view_range=rr.TimeRange(start=cursor(seconds=-PLOT_WINDOW_S),
+                                                            end=cursor(seconds=LEGEND_ROOM_S))),
+                plot_legend=rrb.PlotLegend(corner="RightTop", visible=True))
+
+
 def blueprint(streams: Sequence[tuple[str, str]], primitives: Sequence[str]) -> rrb.Blueprint:
-    """3D robot (with mocap) and the event log on the left; probability lanes and joint plots on the right."""
-    lanes = [
-        rrb.TimeSeriesView(origin=f"/recognition/{src}/{stream}/{prim}", name=f"P({prim}) · {src}/{stream}",
-                           axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True))
-        for src, stream in streams for prim in primitives
-    ] or [rrb.TimeSeriesView(origin="/recognition", name="P(C|X)", axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))]
-    joints = [rrb.TimeSeriesView(origin=f"/joints/{src}/{stream}/{prim}", name=f"{prim} joints · {src}/{stream}")
+    """The 3D view (robot and mocap figures) over the event log on the left; on the right, per
+    stream, P(C|X) of every primitive with the threshold (0–1 axis), over tabs of joint plots."""
+    lanes = [rrb.TimeSeriesView(origin=f"/recognition/{src}/{stream}", name=f"P(primitive | frames) · {src}/{stream}",
+                                axis_y=rrb.ScalarAxis(range=(-0.03, 1.05), zoom_lock=True), **_window())
+             for src, stream in streams]
+    joints = [rrb.TimeSeriesView(origin=f"/joints/{src}/{stream}/{prim}", name=f"{prim} joints (rad) · {src}/{stream}",
+                                 **_window())
               for src, stream in streams for prim in primitives]
+    scene = rrb.Spatial3DView(origin="/world", name="Ares and mocap",
+                              eye_controls=rrb.EyeControls3D(position=EYE_POSITION, look_target=EYE_TARGET,
+                                                             eye_up=(0.0, 0.0, 1.0)))
     return rrb.Blueprint(
         rrb.Horizontal(
+            rrb.Vertical(scene, rrb.TextLogView(origin="/log", name="events, decisions, errors"), row_shares=[3, 1]),
             rrb.Vertical(
-                rrb.Spatial3DView(origin="/world", name="Ares and mocap"),
-                rrb.TextLogView(origin="/log", name="events, decisions, errors"),
-                row_shares=[3, 1],
-            ),
-            rrb.Vertical(
-                rrb.Vertical(*lanes, name="recognition"),
+                *lanes,
                 rrb.Tabs(*joints, name="joints") if joints else rrb.TimeSeriesView(origin="/joints", name="joints"),
-                row_shares=[3, 2],
+                row_shares=[2] * len(lanes) + [2],
             ),
-            column_shares=[3, 2],
+            column_shares=[1, 1],
         ),
-        rrb.TimePanel(timeline="sim_time"),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
     )
 
 
@@ -176,18 +207,19 @@ class _Series:
 
 class RerunLogger:
     """Turns decoded bus messages into Rerun entities on one recording stream (single-threaded).
-    Scalar series are batched (``batch_rows`` rows or ``batch_seconds``, see :meth:`flush`)."""
+    Scalar series are batched (``batch_rows`` rows or ``batch_seconds``, see :meth:`flush`).
+    ``threshold`` is drawn in every stream's probability plot (None: not drawn)."""
 
     def __init__(self, rec: rr.RecordingStream, *, robot_id: str = "ares", primitives: Mapping[str, Sequence[str]] | None = None,
                  extra_dofs: Sequence[str] = (), robot_model: str | Path | None = None, robot_hz: float = 30.0,
                  batch_rows: int = 64, batch_seconds: float = 0.1, effectors: Mapping[str, str | None] | None = None,
-                 prediction_hz: float = 10.0) -> None:
+                 prediction_hz: float = 10.0, threshold: float | None = 0.5) -> None:
         self.rec = rec
         self.effectors = {k: v for k, v in (effectors or {}).items() if v}
         self.prediction_period = 1.0 / prediction_hz if prediction_hz > 0 else 0.0
+        self.threshold = threshold
         self._last_q: dict[str, np.ndarray] = {}
         self._last_prediction: dict[str, float] = {}
-        self._tracks: dict[tuple[str, str], _Track] = {}  # (stream base, primitive) -> the movement being predicted
         self.batch_rows = batch_rows
         self.batch_seconds = batch_seconds
         self._series: dict[str, _Series] = {}
@@ -205,9 +237,17 @@ class RerunLogger:
         self._last_pose: dict[str, float] = {}
         self._plot_index: dict[tuple[str, ...], list[tuple[str, np.ndarray]]] = {}
         self._series_named: set[str] = set()
-        self._mocap_slot: dict[str, int] = {}
+        self.places = FigurePlaces()
+        self._placed: set[str] = set()
+        self._threshold_at: dict[str, float] = {}
+        self._tracks: dict[tuple[str, str], _Track] = {}  # (stream base, primitive) -> the movement being predicted
         self.logged = 0
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log = {RecognitionResult: self.log_recognition, ControllerEvent: self.log_controller_event,
+                     DecisionEvent: self.log_decision, ErrorReport: self.log_error, LivelinessRecord: self.log_liveliness,
+                     Prediction: self.log_prediction, JointState: self.log_joint_state}
 
+    # ------------------------------------------------------------------ plumbing
     def _scalars(self, path: str, timeline: str, t: float, wall_ns: int, values: np.ndarray) -> None:
         series = self._series.get(path)
         if series is None:
@@ -232,70 +272,92 @@ class RerunLogger:
     def _stream_known(self, src: str, stream: str) -> None:
         if (src, stream) not in self.streams:
             self.streams.append((src, stream))
-            self.rec.send_blueprint(self.blueprint())  # a lane for the new stream
+            self.rec.send_blueprint(self.blueprint())  # a plot for the new stream
 
     def _time(self, log_ns: int, src: str | None, t: float | None) -> None:
         self.rec.reset_time()
-        self.rec.set_time("wall_time", timestamp=np.datetime64(log_ns, "ns"))
+        self.rec.set_time(TIMELINE, timestamp=np.datetime64(log_ns, "ns"))
         if t is not None:
-            self.rec.set_time("source_time" if src == "mocap" else "sim_time", duration=t)
+            self.rec.set_time(_own_timeline(src), duration=t)
+
+    def _name_series(self, path: str, names: Sequence[str], colors: Sequence[tuple[int, int, int]] | None = None,
+                     width: float | None = None) -> None:
+        if path not in self._series_named:
+            self.rec.log(path, rr.SeriesLines(names=list(names), colors=colors, widths=width), static=True)
+            self._series_named.add(path)
 
     def log(self, item: Decoded, log_ns: int) -> None:
-        value = item.value
         if item.topic.startswith(RAW_PREFIX):
-            self._time(log_ns, None, None)
-            self.rec.log("log/raw", rr.TextLog(f"{item.topic[len(RAW_PREFIX):]}: {item.error}: {item.detail}", level="WARN"))
-        elif isinstance(value, (JointState, JointCommand)):
-            if isinstance(value, JointState):
-                self._joint_state(item.topic, value, log_ns)
-            else:
-                return  # commands are in MCAP; the 3D view shows the states they lead to
-        elif isinstance(value, RecognitionResult):
-            self._time(log_ns, value.source, value.stamp)
-            self._stream_known(value.source, value.stream)
-            path = f"recognition/{value.source}/{value.stream}/{value.primitive}"
-            if path not in self._series_named:
-                self.rec.log(path, rr.SeriesLines(names=[value.primitive]), static=True)
-                self._series_named.add(path)
-            self._scalars(path, "source_time" if value.source == "mocap" else "sim_time", value.stamp, log_ns,
-                          np.array([value.probability]))
-        elif isinstance(value, ControllerEvent):
-            self._time(log_ns, "robot", value.sim_time)
-            level = "WARN" if value.kind in ("rejected", "preempted", "posture_lost") else "INFO"
-            text = f"{value.kind} {value.primitive} id={value.id}"
-            if value.duration_s is not None:
-                text += f" duration={value.duration_s:.3f}s"
-            if value.target is not None:
-                text += f" target={[round(x, 3) for x in value.target]}"
-            if value.detail:
-                text += f" ({value.detail})"
-            self.rec.log(f"log/events/{item.topic.split('/')[1]}", rr.TextLog(text, level=level))
-        elif isinstance(value, DecisionEvent):
-            self._time(log_ns, value.source, value.stamp)
-            verdict = "IS" if value.decision else "is no longer"
-            self.rec.log(f"log/decisions/{value.source}/{value.stream}",
-                         rr.TextLog(f"{value.source}/{value.stream} {verdict} {value.primitive} (P={value.probability:.3f})",
-                                    level="INFO"))
-        elif isinstance(value, ErrorReport):
-            self._time(log_ns, None, None)
-            self.rec.log("log/errors", rr.TextLog(f"{value.service}: {value.key}: {value.code}: {value.detail} (x{value.count})",
-                                                  level="WARN"))
-        elif isinstance(value, LivelinessRecord):
-            self._time(log_ns, None, None)
-            self.rec.log("log/services", rr.TextLog(f"{value.key} {'up' if value.alive else 'gone'}",
-                                                    level="INFO" if value.alive else "WARN"))
-        elif isinstance(value, Prediction):
-            if not self._prediction(value, log_ns):
-                return
+            self.log_raw(item, log_ns)
         else:
-            return  # ServiceStats and the like: MCAP only
+            handler = self._log.get(type(item.value))
+            if handler is None or handler(item, log_ns) is False:
+                return  # ServiceStats, joint commands and the like: MCAP only (commands lead to the states shown)
         self.logged += 1
 
-    def _prediction(self, p: Prediction, log_ns: int) -> bool:
+    # ------------------------------------------------------------------ one per message type
+    def log_raw(self, item: Decoded, log_ns: int) -> None:
+        self._time(log_ns, None, None)
+        self.rec.log("log/raw", rr.TextLog(f"{item.topic[len(RAW_PREFIX):]}: {item.error}: {item.detail}", level="WARN"))
+
+    def log_recognition(self, item: Decoded, log_ns: int) -> None:
+        r: RecognitionResult = item.value
+        self._time(log_ns, r.source, r.stamp)
+        self._stream_known(r.source, r.stream)
+        base = f"recognition/{r.source}/{r.stream}"
+        index = list(self.primitives).index(r.primitive) if r.primitive in self.primitives else len(self.primitives)
+        self._name_series(f"{base}/{r.primitive}", [r.primitive], [primitive_color(r.primitive, index)], 2.0)
+        self._scalars(f"{base}/{r.primitive}", _own_timeline(r.source), r.stamp, log_ns, np.array([r.probability]))
+        if self.threshold is not None:
+            self._threshold_point(base, r.source, r.stamp, log_ns)
+
+    def _threshold_point(self, base: str, src: str, stamp: float, log_ns: int) -> None:
+        """The threshold as a line under the stream's results: a point at most every 0.5 s of its clock."""
+        last = self._threshold_at.get(base)
+        if last is not None and 0 <= stamp - last < 0.5:
+            return
+        path = f"{base}/threshold"
+        self._name_series(path, [f"threshold {self.threshold:g}"], [THRESHOLD_COLOR], 1.0)
+        self._scalars(path, _own_timeline(src), stamp, log_ns, np.array([self.threshold]))
+        self._threshold_at[base] = stamp
+
+    def log_controller_event(self, item: Decoded, log_ns: int) -> None:
+        e: ControllerEvent = item.value
+        self._time(log_ns, "robot", e.sim_time)
+        level = "WARN" if e.kind in ("rejected", "preempted", "posture_lost") else "INFO"
+        text = f"{e.kind} {e.primitive} id={e.id}"
+        if e.duration_s is not None:
+            text += f" duration={e.duration_s:.3f}s"
+        if e.target is not None:
+            text += f" target={[round(x, 3) for x in e.target]}"
+        if e.detail:
+            text += f" ({e.detail})"
+        self.rec.log(f"log/events/{item.topic.split('/')[1]}", rr.TextLog(text, level=level))
+
+    def log_decision(self, item: Decoded, log_ns: int) -> None:
+        d: DecisionEvent = item.value
+        self._time(log_ns, d.source, d.stamp)
+        verdict = "IS" if d.decision else "is no longer"
+        self.rec.log(f"log/decisions/{d.source}/{d.stream}",
+                     rr.TextLog(f"{d.source}/{d.stream} {verdict} {d.primitive} (P={d.probability:.3f})", level="INFO"))
+
+    def log_error(self, item: Decoded, log_ns: int) -> None:
+        e: ErrorReport = item.value
+        self._time(log_ns, None, None)
+        self.rec.log("log/errors", rr.TextLog(f"{e.service}: {e.key}: {e.code}: {e.detail} (x{e.count})", level="WARN"))
+
+    def log_liveliness(self, item: Decoded, log_ns: int) -> None:
+        v: LivelinessRecord = item.value
+        self._time(log_ns, None, None)
+        self.rec.log("log/services", rr.TextLog(f"{v.key} {'up' if v.alive else 'gone'}",
+                                                level="INFO" if v.alive else "WARN"))
+
+    def log_prediction(self, item: Decoded, log_ns: int) -> bool:
         """The effector's predicted path (forward kinematics of the predicted angles) as a 3D line
         and its predicted end as a point, beside the stream's robot, at most ``prediction_hz`` per
         primitive and stream (a final prediction always); the observed path is drawn from the
         stream's poses (see :meth:`_observed`)."""
+        p: Prediction = item.value
         effector = self.effectors.get(p.primitive) or p.effector
         if self.geoms is None or effector is None or not p.positions:
             return False
@@ -333,22 +395,31 @@ class RerunLogger:
             if len(track.points) >= 2:
                 log_observed_path(self.rec, f"world/{base}/observed/{primitive}", track.points)
 
-    def _joint_state(self, topic: str, js: JointState, log_ns: int) -> None:
-        src, stream = topic.split("/")[:2]
+    def log_joint_state(self, item: Decoded, log_ns: int) -> None:
+        js: JointState = item.value
+        src, stream = item.topic.split("/")[:2]
         self._stream_known(src, stream)
         self._time(log_ns, src, js.stamp)
         base = f"{src}/{stream}"
         if self.geoms is not None:
-            last = self._last_pose.get(base)
-            if last is None or js.stamp - last >= self.robot_period or js.stamp < last:
-                if src == "mocap" and base not in self._mocap_slot:
-                    slot = self._mocap_slot[base] = len(self._mocap_slot) + 1
-                    self.rec.log(f"world/{base}", rr.Transform3D(translation=[0.0, MOCAP_SPACING_M * slot, 0.0]), static=True)
-                self.geoms.log(self.rec, f"world/{base}", js.names, js.positions)
-                self._last_pose[base] = js.stamp
-                self._last_q[base] = self.geoms.joint_vector(js.names, js.positions)
-                if self._tracks:
-                    self._observed(base, js.stamp, self._last_q[base])
+            self._pose(src, base, js)
+        self._joint_plots(src, base, js, log_ns)
+
+    def _pose(self, src: str, base: str, js: JointState) -> None:
+        """The stream's figure at this frame, at most ``robot_hz`` per second of its clock."""
+        last = self._last_pose.get(base)
+        if not (last is None or js.stamp - last >= self.robot_period or js.stamp < last):
+            return
+        if base not in self._placed:
+            self.rec.log(f"world/{base}", rr.Transform3D(translation=self.places.offset(base)), static=True)
+            self._placed.add(base)
+        self.geoms.log(self.rec, f"world/{base}", js.names, js.positions)
+        self._last_pose[base] = js.stamp
+        self._last_q[base] = self.geoms.joint_vector(js.names, js.positions)
+        if self._tracks:
+            self._observed(base, js.stamp, self._last_q[base])
+
+    def _joint_plots(self, src: str, base: str, js: JointState, log_ns: int) -> None:
         plots = self._plot_index.get(js.names)
         if plots is None:
             index = {n: i for i, n in enumerate(js.names)}
@@ -359,18 +430,13 @@ class RerunLogger:
             if not len(idx):
                 continue
             path = f"joints/{base}/{prim}"
-            if path not in self._series_named:
-                self.rec.log(path, rr.SeriesLines(names=[js.names[i] for i in idx]), static=True)
-                self._series_named.add(path)
-            self._scalars(path, "source_time" if src == "mocap" else "sim_time", js.stamp, log_ns, js.positions[idx])
+            self._name_series(path, [js.names[i] for i in idx])
+            self._scalars(path, _own_timeline(src), js.stamp, log_ns, js.positions[idx])
 
 
-def resolve(path: str | Path) -> Path:
-    """A relative path as given if it exists from here, else relative to the repository root."""
-    p = Path(path)
-    if p.is_absolute() or p.exists():
-        return p
-    return Path(__file__).resolve().parents[2] / p
+def _own_timeline(src: str | None) -> str:
+    """The clock a source's messages carry: the file's for mocap, the simulator's otherwise."""
+    return "source_time" if src == "mocap" else "sim_time"
 
 
 def open_recording(*, rrd: str | None = None, connect: str | None = None, serve: bool = False,
@@ -418,7 +484,7 @@ class RerunThread(threading.Thread):
         if not primitives:
             service_log.warning("no primitive files in %s: no per-primitive joint plots", cfg.primitives)
         kwargs = dict(robot_id=cfg.robot, primitives=primitives, effectors={n: e for n, (_, e) in info.items()},
-                      extra_dofs=cfg.plot_dofs, robot_hz=cfg.rerun_robot_hz)
+                      extra_dofs=cfg.plot_dofs, robot_hz=cfg.rerun_robot_hz, threshold=cfg.rerun_threshold)
         try:
             logger = RerunLogger(rec, robot_model=model if model.is_file() else None, **kwargs)
         except Exception as exc:  # a model that does not compile: record anyway, without the 3D robot

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 import rerun as rr
 
-from shared.robot import Robot
+from shared.robot import Robot, quat_multiply
 
 
 class RobotGeoms:
@@ -43,9 +43,7 @@ class RobotGeoms:
         self._ell_half = ell
         self._geom_body = m.geom_bodyid.copy()
         self._geom_quat = m.geom_quat.copy()  # (w, x, y, z) in the body frame
-        self._static_done: set[str] = set()
-        self._dof = {name: i for i, name in enumerate(robot.dof_names)}
-        self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._shapes_done: set[str] = set()
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> RobotGeoms:
@@ -53,45 +51,33 @@ class RobotGeoms:
 
     def joint_vector(self, names: Sequence[str], positions: np.ndarray) -> np.ndarray:
         """Ares joint vector from a named subset (unknown names ignored, missing DOFs at zero)."""
-        key = tuple(names)
-        cached = self._index_cache.get(key)
-        if cached is None:
-            known = [(i, self._dof[n]) for i, n in enumerate(key) if n in self._dof]
-            src = np.array([i for i, _ in known], dtype=np.intp)
-            dst = np.array([j for _, j in known], dtype=np.intp)
-            cached = self._index_cache[key] = (src, dst)
-        q = self.robot.zero()
-        q[cached[1]] = np.asarray(positions)[cached[0]]
-        return q
+        return self.robot.joint_vector(names, positions)
 
     def geom_quaternions(self) -> np.ndarray:
         """World (x, y, z, w) quaternion of every geom after the last pose: body quat * geom quat."""
-        a = self.robot.data.xquat[self._geom_body]
-        b = self._geom_quat
-        w = a[:, 0] * b[:, 0] - a[:, 1] * b[:, 1] - a[:, 2] * b[:, 2] - a[:, 3] * b[:, 3]
-        x = a[:, 0] * b[:, 1] + a[:, 1] * b[:, 0] + a[:, 2] * b[:, 3] - a[:, 3] * b[:, 2]
-        y = a[:, 0] * b[:, 2] - a[:, 1] * b[:, 3] + a[:, 2] * b[:, 0] + a[:, 3] * b[:, 1]
-        z = a[:, 0] * b[:, 3] + a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1] + a[:, 3] * b[:, 0]
-        return np.stack([x, y, z, w], axis=1)
+        wxyz = quat_multiply(self.robot.data.xquat[self._geom_body], self._geom_quat)
+        return wxyz[:, [1, 2, 3, 0]]
 
-    def _static(self, rec: rr.RecordingStream, entity: str) -> None:
-        """Sizes and colours never change: logged once, so a frame sends only poses."""
-        if entity in self._static_done:
+    def _shapes(self, rec: rr.RecordingStream, entity: str) -> None:
+        """Sizes and colours never change: logged once, with the first pose and at its time (not as
+        static data, which would show unposed geoms at the origin on timelines this stream has no
+        pose on, and before its first pose), so a frame after it sends only poses."""
+        if entity in self._shapes_done:
             return
         b, c, e = self._boxes, self._capsules, self._ellipsoids
         if len(b):
             rec.log(f"{entity}/boxes", rr.Boxes3D.from_fields(half_sizes=self._box_half, colors=self._colors[b],
-                                                              fill_mode="solid"), static=True)
+                                                              fill_mode="solid"))
         if len(c):
             rec.log(f"{entity}/capsules", rr.Capsules3D.from_fields(lengths=2 * self._cap_half, radii=self._cap_radius,
-                                                                    colors=self._colors[c]), static=True)
+                                                                    colors=self._colors[c], fill_mode="solid"))
         if len(e):
             rec.log(f"{entity}/ellipsoids", rr.Ellipsoids3D.from_fields(half_sizes=self._ell_half, colors=self._colors[e],
-                                                                        fill_mode="solid"), static=True)
-        self._static_done.add(entity)
+                                                                        fill_mode="solid"))
+        self._shapes_done.add(entity)
 
     def log(self, rec: rr.RecordingStream, entity: str, names: Sequence[str], positions: np.ndarray) -> None:
-        self._static(rec, entity)
+        self._shapes(rec, entity)
         pos, rot = self.robot.geom_poses(self.joint_vector(names, positions))
         quats = self.geom_quaternions()
         if len(self._boxes):

@@ -1,10 +1,13 @@
 """What each bus key carries, and turning one received payload into one MCAP record.
 
 Keys map to types by pattern (first match wins; see shared/keys.py for the key table):
-binary joint frames become JSON :class:`~shared.messages.JointStateRecord`; JSON messages are
-validated against their pydantic model and re-encoded canonically; anything that does not decode
-(or arrives on a key no pattern claims) is kept as a :class:`~shared.recording.records.RawRecord`
-on the topic ``_raw/<key>`` with the reason, so the recorder never drops or crashes on input.
+binary joint states become ROS 2 ``sensor_msgs/msg/JointState`` (CDR, :mod:`shared.ros2`), with
+their mocap file and frame (when they have one) beside them as a JSON :class:`JointStateOrigin`
+on ``<key>/origin``; joint commands become JSON :class:`~shared.messages.JointStateRecord`; JSON
+messages are validated against their pydantic model and re-encoded canonically; anything that
+does not decode (or arrives on a key no pattern claims) is kept as a
+:class:`~shared.recording.records.RawRecord` on the topic ``_raw/<key>`` with the reason, so the
+recorder never drops or crashes on input.
 
 Usage::
 
@@ -34,13 +37,15 @@ from shared.codec import (
     decode_message,
     encode_message,
 )
+from shared import ros2
 from shared.messages import MESSAGE_TYPES, Message
-from shared.recording.records import LivelinessRecord, RawRecord
+from shared.recording.records import JointStateOrigin, LivelinessRecord, RawRecord
 
 JOINT_STATE = "joint_state"
 JOINT_COMMAND = "joint_command"
 RAW_PREFIX = "_raw/"
-JOINT_SCHEMA = "JointStateRecord"
+JOINT_SCHEMA = "JointStateRecord"  # joint commands (JSON); joint states are ros2.JOINT_STATE (CDR)
+ORIGIN_SUFFIX = "/origin"
 
 #: (key pattern, kind) in match order; kind is JOINT_STATE, JOINT_COMMAND or a MESSAGE_TYPES name.
 PATTERNS: tuple[tuple[str, str], ...] = (
@@ -81,7 +86,9 @@ def seconds_to_ns(seconds: float, fallback: int) -> int:
 
 @dataclass(slots=True)
 class Decoded:
-    """One MCAP-ready record. ``value`` is the decoded object (for Rerun), None for raw records."""
+    """One MCAP-ready record. ``value`` is the decoded object (for Rerun), None for raw and derived
+    records; ``extra`` are records derived from it that go into MCAP right after it (a frame's
+    origin, the Foxglove pose); ``latched`` records are repeated at the start of every MCAP file."""
 
     topic: str
     schema: str
@@ -91,6 +98,8 @@ class Decoded:
     value: JointState | JointCommand | Message | None = None
     error: str | None = None
     detail: str = ""
+    extra: tuple[Decoded, ...] = ()
+    latched: bool = False
 
 
 class Decoder:
@@ -101,6 +110,7 @@ class Decoder:
         self._names_json: dict[tuple[str, ...], orjson.Fragment] = {}
         self._names_by_id: dict[int, tuple[tuple[str, ...], orjson.Fragment]] = {}
         self._seq: dict[str, int] = {}
+        self._cdr = ros2.JointStateCdr()
 
     def kind(self, key: str) -> str | None:
         try:
@@ -159,18 +169,25 @@ class Decoder:
     def _joint(self, key: str, js: JointState | JointCommand, kind: str, recv_ns: int) -> Decoded:
         if not math.isfinite(js.stamp):
             return raw(key, b"", recv_ns, "nonfinite", f"joint frame stamp is {js.stamp}")
-        extra = js.velocities if kind == "state" else js.kp
+        publish_ns, sequence = seconds_to_ns(js.stamp, recv_ns), js.seq & 0xFFFFFFFF
+        if kind == "state":
+            data = self._cdr.encode(js.stamp, js.names, js.positions, js.velocities)
+            origin = ()
+            if js.source or js.frame >= 0:
+                rec = JointStateOrigin(seq=int(js.seq), stamp=float(js.stamp), source=js.source, frame=int(js.frame))
+                origin = (Decoded(key + ORIGIN_SUFFIX, JointStateOrigin.__name__, encode_message(rec), publish_ns,
+                                  sequence),)
+            return Decoded(key, ros2.JOINT_STATE, data, publish_ns, sequence, js, extra=origin)
         # JointStateRecord's fields in the model's order, serialized by orjson straight from the
         # numpy arrays (shortest round-trip floats, ~4x faster than building the model); tests
         # check the bytes equal JointStateRecord(...).model_dump_json().
         record = {
             "kind": kind, "stream": js.stream, "seq": int(js.seq), "stamp": float(js.stamp),
-            "names": self._names(js.names), "positions": js.positions,
-            "velocities": extra if kind == "state" else None, "kp": extra if kind == "command" else None,
+            "names": self._names(js.names), "positions": js.positions, "velocities": None, "kp": js.kp,
             "source": js.source, "frame": int(js.frame),
         }
         data = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY)
-        return Decoded(key, JOINT_SCHEMA, data, seconds_to_ns(js.stamp, recv_ns), js.seq & 0xFFFFFFFF, js)
+        return Decoded(key, JOINT_SCHEMA, data, publish_ns, sequence, js)
 
 
 def raw(key: str, payload: bytes, recv_ns: int, error: str, detail: str) -> Decoded:

@@ -24,18 +24,11 @@ from mcap.reader import make_reader
 
 from shared import ares, keys
 from shared.bus import client_config, open_session
-from shared.codec import JointState, decode_message, encode_joint_state, encode_message
-from shared.messages import (
-    ControllerEvent,
-    DecisionEvent,
-    ErrorReport,
-    JointStateRecord,
-    Prediction,
-    RecognitionResult,
-    ServiceStats,
-)
+from shared.codec import JOINT_FRAME_ENCODING, JointState, decode_message, encode_joint_state, encode_message, json_encoding
+from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionResult, ServiceStats
 from shared.recording.records import RECORD_TYPES, schema_bytes
 from tests.conftest import wait_for
+from tests.shared.test_recording import ros2_decode
 from tests.shared.test_recording_rerun import entity_paths
 
 pytestmark = pytest.mark.slow
@@ -80,10 +73,12 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
     rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--rrd", str(rrd),
                 "--stats-period-s", "0.1", "--chunk-seconds", "0.2", "--instance", "t1")
     block = zenoh.CongestionControl.BLOCK
-    pubs = {k: bus.declare_publisher(k, congestion_control=block) for k in (
-        keys.joint_states("ares"), keys.mocap_joint_states("cmu_02_05"), keys.events("ares"),
-        keys.recognition("robot", "ares", "jab"), keys.recognition_events("robot", "ares", "jab"),
-        keys.prediction("robot", "ares", "jab"), "robot/ares/errors", "robot/ares/unheard_of")}
+    encodings = {keys.joint_states("ares"): JOINT_FRAME_ENCODING, keys.mocap_joint_states("cmu_02_05"): JOINT_FRAME_ENCODING,
+                 keys.events("ares"): json_encoding(ControllerEvent), keys.recognition("robot", "ares", "jab"):
+                 json_encoding(RecognitionResult), keys.recognition_events("robot", "ares", "jab"):
+                 json_encoding(DecisionEvent), keys.prediction("robot", "ares", "jab"): json_encoding(Prediction),
+                 "robot/ares/errors": json_encoding(ErrorReport), "robot/ares/unheard_of": zenoh.Encoding.ZENOH_BYTES}
+    pubs = {k: bus.declare_publisher(k, congestion_control=block, encoding=e) for k, e in encodings.items()}
     assert all(wait_subscribed(p) for p in pubs.values()), rec.output()
     token = bus.liveliness().declare_token("service/fake/one")
 
@@ -129,22 +124,38 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
         assert counts[key] == expected, (key, counts)
     schemas = {}
     for schema, channel, message in messages:
-        assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
-        model = RECORD_TYPES[schema.name]
-        decode_message(model, message.data)
-        schemas.setdefault(schema.name, json.loads(schema.data))
-        jsonschema.validate(json.loads(message.data), schemas[schema.name])
-    frames = [decode_message(JointStateRecord, m.data) for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
-    assert [f.seq for f in frames] == list(range(n))  # order kept, nothing lost
-    np.testing.assert_array_equal(frames[7].positions, np.sin(0.02 * 7 + np.arange(132) * 0.05))
-    stamps = [m.publish_time for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
-    assert stamps[10] == 100_000_000  # publish time = the frame's own (sim) time
-    assert all(m.log_time > 1.6e18 for _, _, m in messages)  # log time = wall-clock receive time
+        if schema.name == "sensor_msgs/msg/JointState":
+            assert (schema.encoding, channel.message_encoding) == ("ros2msg", "cdr")
+        elif schema.name.startswith("foxglove."):
+            assert (schema.encoding, channel.message_encoding) == ("protobuf", "protobuf")
+        else:
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            decode_message(RECORD_TYPES[schema.name], message.data)
+            schemas.setdefault(schema.name, json.loads(schema.data))
+            jsonschema.validate(json.loads(message.data), schemas[schema.name])
+    robot = [m for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    frames = [ros2_decode(m.data) for m in robot]
+    assert [m.sequence for m in robot] == list(range(n))  # order kept, nothing lost
+    np.testing.assert_array_equal(frames[7].position, np.sin(0.02 * 7 + np.arange(132) * 0.05))
+    assert robot[10].publish_time == 100_000_000 == frames[10].header.stamp.nanosec  # the frame's own (sim) time
+    # log time = when each sample was published (its Zenoh timestamp): unique and in publishing order
+    log_times = [m.log_time for m in robot]
+    assert all(a < b for a, b in zip(log_times, log_times[1:])) and log_times[0] > 1.6e18
+    origins = [json.loads(m.data) for _, ch, m in messages if ch.topic == "mocap/cmu_02_05/joint_states/origin"]
+    assert len(origins) == 0  # these test frames name no source file
+    # every bus topic's channel says how its payloads were encoded on Zenoh
+    channel_encodings = {ch.topic: ch.metadata.get("zenoh_encoding") for _, ch, _ in messages}
+    for key, encoding in encodings.items():
+        topic = key if key != "robot/ares/unheard_of" else "_raw/" + key
+        assert channel_encodings[topic] == str(encoding), (topic, channel_encodings[topic])
+    # the robot and the mocap figure for Foxglove's 3D panel: a scene each and their poses (≤ 30 Hz)
+    for base in ("robot/ares", "mocap/cmu_02_05"):
+        assert counts[f"foxglove/{base}/scene"] == 1 and 1 <= counts[f"foxglove/{base}/transforms"] <= 100, counts
     # liveliness of our token (and the recorder's own) and the recorder's own stats were recorded
     live = [json.loads(m.data) for _, ch, m in messages if ch.topic == "service/fake/one"]
     assert [x["alive"] for x in live] == [True, False]
     assert counts["service/recorder/t1/stats"] >= 1
-    assert schemas["JointStateRecord"] == json.loads(schema_bytes("JointStateRecord"))
+    assert schemas["ControllerEvent"] == json.loads(schema_bytes("ControllerEvent"))
     md = meta[0].metadata
     assert meta[0].name == "ares.recorder" and json.loads(md["config"])["chunk_seconds"] == 0.2
     assert "mcap" in json.loads(md["versions"])
@@ -160,6 +171,28 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
                 "/log/events/ares", "/log/decisions/robot/ares", "/log/errors", "/log/raw", "/log/services",
                 "/world/robot/ares/prediction/jab"}
     assert expected <= paths, expected - paths
+
+
+def test_log_times_keep_the_publishers_spacing_from_the_first_frame(router, bus, spawn, tmp_path):
+    """The recorder subscribes, then spends its first second or so setting up Rerun while frames
+    queue; their log times must still be 10 ms apart (they were 'one log time' before)."""
+    out = tmp_path / "t.mcap"
+    rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--rrd", str(tmp_path / "t.rrd"),
+                "--keys", "robot/**", "--no-liveliness")
+    pub = bus.declare_publisher(keys.joint_states("ares"), encoding=JOINT_FRAME_ENCODING,
+                                congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_subscribed(pub), rec.output()
+    for i in range(100):
+        pub.put(frame(i, inline=i == 0))
+        time.sleep(0.01)
+    time.sleep(0.5)
+    assert rec.terminate() == 0
+    messages, _ = read_mcap(out)
+    log_times = [m.log_time for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    assert len(log_times) == 100
+    gaps = np.diff(log_times) / 1e6
+    assert gaps.min() >= 9.5, gaps[:10]  # ≥ the publisher's 10 ms sleep between puts, from the first frame
+    assert (log_times[-1] - log_times[0]) / 1e9 >= 0.99
 
 
 def test_sigkill_then_recover_loses_at_most_one_chunk(router, bus, spawn, tmp_path):
@@ -186,10 +219,12 @@ def test_sigkill_then_recover_loses_at_most_one_chunk(router, bus, spawn, tmp_pa
     assert not report["complete"]
     fixed = out.with_name("killed.recovered.mcap")
     messages, meta = read_mcap(fixed)
-    seqs = [decode_message(JointStateRecord, m.data).seq for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    robot = [m for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    seqs = [m.sequence for m in robot]
     assert report["messages"] == len(messages) and meta[0].name == "ares.recorder"
     assert seqs == list(range(len(seqs)))  # a gap-free prefix
-    frame_record = len(messages[0][2].data) + 31
+    assert all(len(ros2_decode(m.data).position) == 132 for m in robot)
+    frame_record = len(robot[0].data) + 31
     per_chunk = chunk_bytes // frame_record + 1
     assert n - per_chunk <= len(seqs) <= n, (len(seqs), per_chunk)  # at most the open chunk is lost
     check = subprocess.run([str(RERUN), "mcap", "check", str(fixed)], capture_output=True, text=True)

@@ -12,11 +12,12 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from mcap_ros2._dynamic import generate_dynamic
 
 from services.simulator.main import SimConfig, Simulator
 from shared.pacing import CommandGate, Pacer
 from shared.physics import CommandError, Physics
-from shared import ares, keys
+from shared import ares, keys, ros2
 from shared.codec import (FLAG_NAMES, JointCommand, LayoutRegistry, decode_joint_state, decode_message,
                           encode_joint_command)
 from shared.config import ConfigError
@@ -166,14 +167,17 @@ def test_config_is_checked():
         Simulator(SimConfig(rate_hz=1000.0))
     with pytest.raises(ConfigError, match="lockstep_timeout_s"):
         SimConfig(lockstep=True, lockstep_timeout_s=0.0)
+    with pytest.raises(ConfigError, match="ros_key"):
+        SimConfig(ros_key="ares/*")
 
 
 def test_fast_mode_runs_a_fixed_sim_duration(bus, router):
     """Fast mode in-process: exactly duration × rate + 1 frames, stamps on the sim clock, exit 0."""
-    frames = []
+    frames, ros = [], []
     bus.declare_subscriber("robot/fastbot/joint_states", lambda s: frames.append(decode_joint_state(s.payload.to_bytes())))
+    bus.declare_subscriber("fastbot/joint_states", lambda s: ros.append((str(s.encoding), s.payload.to_bytes())))
     cfg = SimConfig(connect=[router], robot="fastbot", pace="fast", duration_s=2.0, rate_hz=50.0, instance="fast1",
-                    stats_period_s=0.0)
+                    stats_period_s=0.0, ros_key="fastbot/joint_states")
     sim = Simulator(cfg)
     result = []  # no sleep here: the simulator itself waits until our subscriber matches
     thread = threading.Thread(target=lambda: result.append(sim.run()))
@@ -184,6 +188,13 @@ def test_fast_mode_runs_a_fixed_sim_duration(bus, router):
     stamps = np.array([f.stamp for f in frames])
     assert np.allclose(stamps, np.arange(101) * 0.02)
     assert [f.seq for f in frames] == list(range(101)) and frames[0].stream == "fastbot"
+    # --ros-key: the same frames as ROS 2 sensor_msgs/msg/JointState, for ROS users on the bus
+    assert wait_for(lambda: len(ros) == 101, timeout=5), len(ros)
+    assert {encoding for encoding, _ in ros} == {"application/cdr;sensor_msgs/msg/JointState"}
+    decode = generate_dynamic(ros2.JOINT_STATE, ros2.definition().decode())[ros2.JOINT_STATE]
+    msg = decode(ros[50][1])
+    assert msg.name == list(frames[50].names) and list(msg.position) == frames[50].positions.tolist()
+    assert msg.header.stamp.sec == 1 and msg.header.stamp.nanosec == 0  # sim time 1.0 s
 
 
 # ------------------------------------------------------------------------------ real process

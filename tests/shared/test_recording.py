@@ -19,7 +19,9 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 
-from shared import ares
+from mcap_ros2._dynamic import generate_dynamic
+
+from shared import ares, ros2
 from shared.codec import JointCommand, JointState, decode_message, encode_joint_command, encode_joint_state, encode_message
 from shared.messages import (
     MESSAGE_TYPES,
@@ -29,7 +31,7 @@ from shared.messages import (
     RecognitionResult,
 )
 from shared.recording.mcap_sink import McapSink
-from shared.recording.records import RECORD_TYPES, RawRecord, schema_bytes
+from shared.recording.records import RECORD_TYPES, JointStateOrigin, RawRecord, schema_bytes
 from shared.recording.recover import RecoverError, recover
 from shared.recording.topics import JOINT_COMMAND, JOINT_STATE, Decoder, kind_of
 
@@ -69,32 +71,47 @@ def test_kind_of_key(key, kind):
     assert kind_of(key) == kind
 
 
-def test_joint_record_is_the_models_json_and_matches_its_schema():
+def ros2_decode(data: bytes):
+    """A sensor_msgs/msg/JointState as mcap-ros2-support (the MCAP project's ROS 2 reader) decodes it."""
+    return generate_dynamic(ros2.JOINT_STATE, ros2.definition().decode())[ros2.JOINT_STATE](data)
+
+
+def test_joint_states_are_ros2_joint_state_messages_with_their_origin_beside_them():
     dec = Decoder()
     vel = RNG.normal(size=132)
     js = JointState(ares.DOF_NAMES, RNG.uniform(-3, 3, 132), velocities=vel, stamp=12.5, seq=41,
-                    stream="ares", source="cmu/02_05.amc", frame=7)
-    rec = dec.decode("robot/ares/joint_states", encode_joint_state(js, names_inline=False), recv_ns=5)
-    assert rec.error is None and rec.schema == "JointStateRecord" and rec.topic == "robot/ares/joint_states"
-    model = JointStateRecord(kind="state", stream="ares", seq=41, stamp=12.5, names=list(ares.DOF_NAMES),
-                             positions=js.positions.tolist(), velocities=vel.tolist(), source="cmu/02_05.amc", frame=7)
-    assert rec.data == model.model_dump_json().encode()
-    jsonschema.validate(json.loads(rec.data), json.loads(schema_bytes("JointStateRecord")))
-    back = decode_message(JointStateRecord, rec.data)
-    assert back.positions == js.positions.tolist()  # exact round trip of every float
+                    stream="human", source="cmu/02_05.amc", frame=7)
+    rec = dec.decode("mocap/human/joint_states", encode_joint_state(js, names_inline=False), recv_ns=5)
+    assert rec.error is None and rec.schema == "sensor_msgs/msg/JointState" and rec.topic == "mocap/human/joint_states"
+    msg = ros2_decode(rec.data)
+    assert msg.name == list(ares.DOF_NAMES) and msg.header.frame_id == ""
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (12, 500_000_000)
+    assert list(msg.position) == js.positions.tolist() and list(msg.velocity) == vel.tolist()  # exact floats
+    assert list(msg.effort) == []  # not measured: empty, as the message allows
     assert rec.publish_ns == 12_500_000_000 and rec.sequence == 41
+    (origin,) = rec.extra  # the mocap file and frame, which JointState has no field for
+    assert origin.topic == "mocap/human/joint_states/origin" and origin.schema == "JointStateOrigin"
+    assert decode_message(JointStateOrigin, origin.data) == JointStateOrigin(seq=41, stamp=12.5, source="cmu/02_05.amc",
+                                                                             frame=7)
+    robot = JointState(ares.DOF_NAMES, np.zeros(132), stamp=0.01, seq=1, stream="ares")  # no source, no velocities
+    rec = dec.decode("robot/ares/joint_states", encode_joint_state(robot), recv_ns=5)
+    assert rec.extra == () and list(ros2_decode(rec.data).velocity) == []
 
+
+def test_joint_commands_are_the_models_json():
+    dec = Decoder()
     cmd = JointCommand(("r_elbow_x", "r_elbow_y"), np.array([0.1, -0.2]), kp=np.array([50.0, 60.0]), stamp=1.0, seq=3,
                        stream="äres \"2\"", source="ü/ß.bvh")
     rec = dec.decode("robot/ares/joint_commands", encode_joint_command(cmd), recv_ns=5)
     model = JointStateRecord(kind="command", stream="äres \"2\"", seq=3, stamp=1.0, names=["r_elbow_x", "r_elbow_y"],
                              positions=[0.1, -0.2], kp=[50.0, 60.0], source="ü/ß.bvh")
-    assert rec.data == model.model_dump_json().encode()
+    assert rec.schema == "JointStateRecord" and rec.data == model.model_dump_json().encode()
+    jsonschema.validate(json.loads(rec.data), json.loads(schema_bytes("JointStateRecord")))
     back = decode_message(JointStateRecord, rec.data)
     assert back.kind == "command" and back.kp == [50.0, 60.0] and back.velocities is None
-    tiny = JointState(("a_x",), np.array([5e-324]), stamp=1e20)
-    assert dec._joint("k", tiny, "state", 0).data == JointStateRecord(
-        stamp=1e20, seq=0, names=["a_x"], positions=[5e-324]).model_dump_json().encode()
+    tiny = JointCommand(("a_x",), np.array([5e-324]), stamp=1e20)
+    assert dec._joint("k", tiny, "command", 0).data == JointStateRecord(
+        kind="command", stamp=1e20, seq=0, names=["a_x"], positions=[5e-324]).model_dump_json().encode()
 
 
 def test_json_messages_are_validated_and_timed_by_their_own_clock():
@@ -173,15 +190,19 @@ def test_mcap_reads_back_with_counts_schemas_and_metadata(tmp_path):
     got: dict[str, int] = {}
     for schema, channel, message in messages:
         got[channel.topic] = got.get(channel.topic, 0) + 1
-        assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
-        decode_message(RECORD_TYPES[schema.name], message.data)
+        if schema.name == ros2.JOINT_STATE:
+            assert (schema.encoding, channel.message_encoding) == ("ros2msg", "cdr") and schema.data == ros2.definition()
+            assert len(ros2_decode(message.data).position) == 132
+        else:
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            decode_message(RECORD_TYPES[schema.name], message.data)
     assert got == counts == {"robot/ares/joint_states": 200, "recognition/robot/ares/jab": 50, "_raw/robot/ares/events": 20}
     assert summary.statistics.message_count == 270
     assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
     # bounded in size: each chunk is closed by the first message that takes it to 64 KiB (~3.3 kB
-    # frames: 14 chunks here), the last one by close()
+    # CDR frames: 10 chunks here), the last one by close()
     *full_chunks, last = summary.chunk_indexes
-    assert len(full_chunks) >= 10 and all(64 * 1024 <= ci.uncompressed_size < 64 * 1024 + 8 * 1024 for ci in full_chunks)
+    assert len(full_chunks) >= 8 and all(64 * 1024 <= ci.uncompressed_size < 64 * 1024 + 8 * 1024 for ci in full_chunks)
     assert last.uncompressed_size < 64 * 1024 + 8 * 1024
     assert meta[0].name == "ares.recorder" and meta[0].metadata["part"] == "0" and "config" in meta[0].metadata
     proc = subprocess.run([str(RERUN), "mcap", "check", str(tmp_path / "a.mcap")], capture_output=True, text=True)

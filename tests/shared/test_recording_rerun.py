@@ -14,7 +14,10 @@ import pytest
 from shared import ares
 from shared.codec import JointState, encode_joint_state, encode_message
 from shared.messages import ControllerEvent, DecisionEvent, Prediction, RecognitionResult
-from shared.recording.rerun_log import RerunLogger, blueprint, load_primitive_dofs, open_recording, predicted_path
+import rerun.blueprint as rrb
+
+from shared.recording.rerun_log import (LEGEND_ROOM_S, PLOT_WINDOW_S, TIMELINE, RerunLogger, blueprint,
+                                         load_primitive_dofs, open_recording, predicted_path)
 from shared.recording.rerun_robot import RobotGeoms
 from shared.recording.topics import Decoder
 
@@ -76,14 +79,36 @@ def test_primitive_dofs_are_read_from_the_model_files():
     assert "guard" not in dofs  # a posture file, not a primitive
 
 
-def test_blueprint_has_a_lane_per_primitive_and_stream():
+def values(archetype, component: str) -> list:
+    return getattr(archetype, component).as_arrow_array().to_pylist()
+
+
+def test_blueprint_has_a_probability_plot_per_stream_with_a_0_1_axis_and_room_for_its_legend():
     bp = blueprint([("robot", "ares"), ("mocap", "cmu")], ["jab", "hook"])
-    origins = [str(v.origin) for v in views(bp.root_container)]
-    lanes = sorted(o for o in origins if o.startswith("/recognition/"))
-    assert lanes == ["/recognition/mocap/cmu/hook", "/recognition/mocap/cmu/jab",
-                     "/recognition/robot/ares/hook", "/recognition/robot/ares/jab"]
+    all_views = views(bp.root_container)
+    origins = [str(v.origin) for v in all_views]
+    assert sorted(o for o in origins if o.startswith("/recognition/")) == ["/recognition/mocap/cmu", "/recognition/robot/ares"]
     assert "/world" in origins and "/log" in origins
     assert sum(o.startswith("/joints/") for o in origins) == 4
+    window = PLOT_WINDOW_S * 1e9
+    for view in all_views:
+        if not str(view.origin).startswith(("/recognition/", "/joints/")):
+            continue
+        props = view.properties
+        # data from the last PLOT_WINDOW_S up to the cursor; the axis runs LEGEND_ROOM_S past it, where
+        # the legend (right top) has nothing under it
+        assert values(props["VisibleTimeRanges"], "ranges") == [
+            {"timeline": TIMELINE, "range": {"start": -window, "end": 0}}]
+        assert values(props["TimeAxis"], "view_range") == [{"start": -window, "end": LEGEND_ROOM_S * 1e9}]
+        assert values(props["PlotLegend"], "corner") == [rrb.components.Corner2D.RightTop.value]
+        if str(view.origin).startswith("/recognition/"):
+            (low, high), = values(props["ScalarAxis"], "range")
+            assert -0.05 <= low < 0 and 1 < high <= 1.1 and values(props["ScalarAxis"], "zoom_lock") == [True]
+    scene = next(v for v in all_views if str(v.origin) == "/world")
+    eye = scene.properties["EyeControls3D"]
+    (x, y, z), = values(eye, "position")
+    assert x > 1.5 and y < -1.0 and 1.0 < z < 2.0  # in front of the robot (it faces +x), on its right (-y)
+    assert bp.time_panel.timeline == TIMELINE  # the one timeline robot and mocap figures share
 
 
 def test_rrd_holds_the_expected_entities(tmp_path):
@@ -123,9 +148,18 @@ def test_rrd_holds_the_expected_entities(tmp_path):
         "/world/robot/ares/boxes", "/world/robot/ares/capsules", "/world/robot/ares/ellipsoids",
         "/world/mocap/cmu_02_05/boxes", "/world/mocap/cmu_02_05",
         "/joints/robot/ares/jab", "/joints/mocap/cmu_02_05/jab", "/recognition/mocap/cmu_02_05/jab",
+        "/recognition/mocap/cmu_02_05/threshold",
         "/log/events/ares", "/log/decisions/robot/ares", "/log/raw", "/world/robot/ares/prediction/jab",
     }
     assert expected <= paths, expected - paths
+    # never an unposed pile: a figure's shapes are logged with its first pose, on the shared timeline,
+    # not as static data (which would show every geom at the origin wherever the figure has no pose)
+    chunks = subprocess.run([str(RERUN), "rrd", "print", "-vv", str(rrd)], capture_output=True, text=True,
+                            check=True).stdout.split("Chunk(")
+    shapes = [c for c in chunks if " - /world/" in c.split("\n", 1)[0] and ("half_sizes" in c or ":lengths" in c)]
+    assert len(shapes) >= 6, len(shapes)  # boxes, capsules, ellipsoids of both figures
+    assert all(f"index_name: {TIMELINE}" in c for c in shapes), [c.split("\n", 1)[0] for c in shapes
+                                                                if f"index_name: {TIMELINE}" not in c]
 
 
 def test_prediction_is_drawn_beside_the_observed_effector_path(tmp_path):

@@ -1,0 +1,169 @@
+"""The robot (and each mocap figure) for Foxglove's 3D panel: ``foxglove.FrameTransforms`` and a
+``foxglove.SceneUpdate``, protobuf messages from Foxglove's own schema package, derived by the
+recorder from joint states.
+
+Frames: ``{src}/{stream}`` is a figure's root, a child of ``world`` (the robot at the origin, mocap
+figures beside it, as in Rerun); each MuJoCo body is a frame ``{src}/{stream}/{body}``, a child of
+its parent body's frame, so the panel's transform tree is the robot's kinematic tree. The scene
+has one entity per body, locked to that body's frame, holding its geoms (boxes as cubes,
+ellipsoids as spheres, capsules as a cylinder and two spheres); it is written once per figure
+(``latched``: the MCAP sink repeats it at the start of every file it rotates to), after which a
+pose is only transforms. Message timestamps are the MCAP log time, the clock Foxglove plays by.
+
+Topics: ``foxglove/{src}/{stream}/transforms`` and ``foxglove/{src}/{stream}/scene``.
+
+Usage::
+
+    scene = FoxgloveScene(Robot.load(), hz=30)
+    for record in scene.records("robot/ares/joint_states", state, log_ns):
+        sink.write(record.topic, record.schema, record.data, ...)
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import mujoco
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from shared.codec import JointState
+from shared.recording.figures import FigurePlaces
+from shared.recording.topics import Decoded
+from shared.robot import Robot, quat_multiply, quat_rotate
+
+TRANSFORMS = FrameTransforms.DESCRIPTOR.full_name  # "foxglove.FrameTransforms", the name Foxglove recognizes
+SCENE = SceneUpdate.DESCRIPTOR.full_name  # "foxglove.SceneUpdate"
+WORLD_FRAME = "world"
+TOPIC_PREFIX = "foxglove/"
+_CLASSES = {TRANSFORMS: FrameTransforms, SCENE: SceneUpdate}
+
+
+@lru_cache(maxsize=None)
+def schema_data(name: str) -> bytes:
+    """The FileDescriptorSet of a Foxglove schema, what Foxglove expects as protobuf schema data."""
+    return build_file_descriptor_set(_CLASSES[name]).SerializeToString()
+
+
+def is_foxglove(schema: str) -> bool:
+    return schema in _CLASSES
+
+
+class FoxgloveScene:
+    """Turns each stream's joint states into Foxglove records, at most ``hz`` poses per second of
+    log time per stream (0: every frame)."""
+
+    def __init__(self, robot: Robot, hz: float = 30.0, places: FigurePlaces | None = None) -> None:
+        self.robot = robot
+        self.period_ns = int(1e9 / hz) if hz > 0 else 0
+        self.places = places or FigurePlaces()
+        m = robot.model
+        self._bodies = [m.body(i).name for i in range(m.nbody)]
+        self._parents = m.body_parentid.copy()
+        self._last_ns: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+
+    def records(self, topic: str, state: JointState, log_ns: int) -> list[Decoded]:
+        """The records a joint-state frame on ``topic`` adds: none (rate limit), its transforms, and
+        before the first ones the figure's scene."""
+        src, stream = topic.split("/")[:2]
+        base = f"{src}/{stream}"
+        last = self._last_ns.get(base)
+        if last is not None and 0 <= log_ns - last < self.period_ns:
+            return []
+        out = []
+        if last is None:
+            out.append(self._record(base, "scene", SCENE, self.scene(base, log_ns).SerializeToString(), log_ns, True))
+        q = self.robot.joint_vector(state.names, state.positions)
+        out.append(self._record(base, "transforms", TRANSFORMS, self.transforms(base, q, log_ns).SerializeToString(),
+                                log_ns, False))
+        self._last_ns[base] = log_ns
+        return out
+
+    def _record(self, base: str, what: str, schema: str, data: bytes, log_ns: int, latched: bool) -> Decoded:
+        topic = f"{TOPIC_PREFIX}{base}/{what}"
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        return Decoded(topic, schema, data, log_ns, seq & 0xFFFFFFFF, latched=latched)
+
+    def frame(self, base: str, body: int) -> str:
+        return base if body == 0 else f"{base}/{self._bodies[body]}"
+
+    def transforms(self, base: str, q: np.ndarray, stamp_ns: int) -> FrameTransforms:
+        """The figure's root in ``world`` and every body in its parent's frame, at pose ``q``."""
+        pos, quat = self.robot.body_poses(q)
+        parent = self._parents
+        inverse = quat * np.array([1.0, -1.0, -1.0, -1.0])
+        local_pos = quat_rotate(inverse[parent], pos - pos[parent])
+        local_quat = quat_multiply(inverse[parent], quat)
+        msg = FrameTransforms()
+        root = msg.transforms.add()
+        root.timestamp.FromNanoseconds(stamp_ns)
+        root.parent_frame_id, root.child_frame_id = WORLD_FRAME, base
+        root.translation.x, root.translation.y, root.translation.z = self.places.offset(base)
+        root.rotation.w = 1.0
+        for b in range(1, len(self._bodies)):
+            t = msg.transforms.add()
+            t.timestamp.FromNanoseconds(stamp_ns)
+            t.parent_frame_id, t.child_frame_id = self.frame(base, int(parent[b])), self.frame(base, b)
+            t.translation.x, t.translation.y, t.translation.z = local_pos[b].tolist()
+            t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z = local_quat[b].tolist()
+        return msg
+
+    def scene(self, base: str, stamp_ns: int) -> SceneUpdate:
+        """One entity per body with its geoms, in the body's frame (frame-locked: it moves with it)."""
+        m = self.robot.model
+        update = SceneUpdate()
+        entities = {}
+        for g in range(m.ngeom):
+            body = int(m.geom_bodyid[g])
+            entity = entities.get(body)
+            if entity is None:
+                entity = entities[body] = update.entities.add()
+                entity.timestamp.FromNanoseconds(stamp_ns)
+                entity.frame_id = entity.id = self.frame(base, body)
+                entity.frame_locked = True
+            _add_geom(entity, m, g)
+        return update
+
+
+def _pose(prim, position, quat_wxyz) -> None:
+    prim.pose.position.x, prim.pose.position.y, prim.pose.position.z = [float(v) for v in position]
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    prim.pose.orientation.w, prim.pose.orientation.x, prim.pose.orientation.y, prim.pose.orientation.z = w, x, y, z
+
+
+def _color(prim, rgba) -> None:
+    prim.color.r, prim.color.g, prim.color.b, prim.color.a = (float(v) for v in np.clip(rgba, 0.0, 1.0))
+
+
+def _add_geom(entity, m: mujoco.MjModel, g: int) -> None:
+    """Geom ``g`` as Foxglove primitives in its body's frame (sizes are full extents, not halves)."""
+    kind, size, pos, quat, rgba = int(m.geom_type[g]), m.geom_size[g], m.geom_pos[g], m.geom_quat[g], m.geom_rgba[g]
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        prim = entity.cubes.add()
+        _pose(prim, pos, quat)
+        prim.size.x, prim.size.y, prim.size.z = (2 * size[:3]).tolist()
+        _color(prim, rgba)
+    elif kind in (int(mujoco.mjtGeom.mjGEOM_ELLIPSOID), int(mujoco.mjtGeom.mjGEOM_SPHERE)):
+        prim = entity.spheres.add()
+        _pose(prim, pos, quat)
+        radii = size[:3] if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID else np.repeat(size[0], 3)
+        prim.size.x, prim.size.y, prim.size.z = (2 * radii).tolist()
+        _color(prim, rgba)
+    elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:  # (other types: none in Ares; they are left out)
+        radius, half = float(size[0]), float(size[1])
+        prim = entity.cylinders.add()
+        _pose(prim, pos, quat)
+        prim.size.x = prim.size.y = 2 * radius
+        prim.size.z = 2 * half
+        prim.bottom_scale = prim.top_scale = 1.0
+        _color(prim, rgba)
+        axis = quat_rotate(quat, np.array([0.0, 0.0, 1.0]))
+        for end in (-1.0, 1.0):
+            cap = entity.spheres.add()
+            _pose(cap, pos + end * half * axis, quat)
+            cap.size.x = cap.size.y = cap.size.z = 2 * radius
+            _color(cap, rgba)
