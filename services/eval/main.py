@@ -41,7 +41,12 @@ log = logging.getLogger("ares.eval")
 
 @dataclass
 class EvalConfig:
-    """Reproduce Table I on this project's data: datasets, every recognizer model, DTW baseline, report."""
+    """Reproduce Table I on this project's data: datasets, every recognizer model, DTW baseline, report.
+
+    examples:
+      ares eval --quick
+      ares eval --model paper --n 2 --json
+    """
 
     model: list[str] = field(default_factory=list, metadata={
         "help": "recognizer models to evaluate, each NAME or NAME:key=value,... (several: --model A B:k=v; "

@@ -549,7 +549,7 @@ def rrd_throughput(path: str | Path, n: int = 20_000) -> dict:
     items = []
     for i in range(n // 2):
         pos = np.sin(0.01 * i + np.arange(132) * 0.1)
-        items.append(Decoded("robot/ares/joint_states", "JointStateRecord", b"", 0, i,
+        items.append(Decoded("robot/ares/joint_states", "sensor_msgs/msg/JointState", b"", 0, i,
                              JointState(ares.DOF_NAMES, pos, stamp=0.01 * i, seq=i, stream="ares")))
         items.append(Decoded("recognition/robot/ares/jab", "RecognitionResult", b"", 0, i, RecognitionResult(
             source="robot", stream="ares", primitive="jab", seq=i, stamp=0.01 * i, probability=0.5,
