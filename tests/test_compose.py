@@ -1,0 +1,168 @@
+"""compose.yaml and the Dockerfile, checked without a container engine (there is none here or on
+CI): every command is an `ares` entry point whose flags and environment parse (each command's own
+--print-config), every service is a client of the router, every mounted file exists and parses,
+and the image installs the pinned dependencies and warms the caches with real commands."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shlex
+from importlib.metadata import version
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+from services.cli import COMMANDS, main
+from shared.primitive import primitive_names
+from tests.conftest import REPO
+
+COMPOSE = REPO / "compose.yaml"
+DOCKERFILE = REPO / "Dockerfile"
+ROUTER = "zenoh"
+_VARIABLE = re.compile(r"\$\$|\$\{(\w+)(?:(:?[-?])([^}]*))?\}|\$(\w+)")
+
+
+def interpolate(value, env: dict[str, str]):
+    """Compose's variable interpolation: ${VAR}, ${VAR:-default}, ${VAR-default}, $VAR, $$."""
+    if isinstance(value, dict):
+        return {k: interpolate(v, env) for k, v in value.items()}
+    if isinstance(value, list):
+        return [interpolate(v, env) for v in value]
+    if not isinstance(value, str):
+        return value
+
+    def one(m: re.Match) -> str:
+        if m.group(0) == "$$":
+            return "$"
+        name, op, default = m.group(1) or m.group(4), m.group(2), m.group(3)
+        if op == ":-":
+            return env.get(name) or default
+        if op == "-":
+            return env.get(name, default)
+        if op in (":?", "?"):
+            raise AssertionError(f"compose.yaml requires ${name}: {default}")
+        return env.get(name, "")
+
+    return _VARIABLE.sub(one, value)
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return interpolate(yaml.safe_load(COMPOSE.read_text()), {})  # the defaults, as `docker compose up` with no .env
+
+
+def project_services(compose: dict) -> dict[str, dict]:
+    return {name: s for name, s in compose["services"].items() if "build" in s}
+
+
+def environment(service: dict) -> dict[str, str]:
+    env = service.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) for item in env)
+    return {k: str(v) for k, v in env.items()}
+
+
+def volumes(service: dict) -> list[tuple[Path, str]]:
+    """(host path, container path) of every bind mount (short syntax SRC:DST[:MODE])."""
+    out = []
+    for spec in service.get("volumes") or []:
+        source, target = spec.split(":")[:2]
+        out.append(((COMPOSE.parent / source).resolve(), target))
+    return out
+
+
+def resolved_config(capsys, monkeypatch, command: list[str], env: dict[str, str]) -> dict:
+    """What the container's `ares <command>` would run with: its --print-config, in its environment."""
+    for key in [k for k in os.environ if k.startswith("ARES_") and k != "ARES_MOCAP_DIR"]:
+        monkeypatch.delenv(key)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    with pytest.raises(SystemExit) as done:
+        main([*command, "--print-config"])
+    captured = capsys.readouterr()
+    assert done.value.code == 0, f"ares {shlex.join(command)}: {captured.err}"
+    return json.loads(captured.out)
+
+
+def test_every_service_runs_a_real_command_as_a_client_of_the_router(compose, capsys, monkeypatch):
+    services = project_services(compose)
+    assert {"simulator", "controller", "recorder", "replayer"} <= set(services)
+    for name, service in services.items():
+        command = service["command"]
+        assert command[0] in COMMANDS, f"{name}: {command[0]!r} is not an ares command"
+        cfg = resolved_config(capsys, monkeypatch, command, environment(service))
+        assert cfg["mode"] == "client" and cfg["connect"] == [f"tcp/{ROUTER}:7447"], (name, cfg)
+        assert service["depends_on"] == [ROUTER]
+        expected = "unless-stopped" if not service.get("profiles") else {"replay": "on-failure", "tools": "no"}[
+            service["profiles"][0]]
+        assert service["restart"] == expected, name
+        assert service["image"] == f"ares-primitives:{version('ares-primitives')}"
+    classified = sorted(s["command"][1] for s in services.values() if s["command"][0] == "classify")
+    assert classified == primitive_names()  # one classifier per primitive, none left out
+
+
+def test_the_router_is_the_official_image_with_its_config_mounted_and_bound_to_loopback(compose):
+    router = compose["services"][ROUTER]
+    image, tag = router["image"].split(":")
+    assert image == "eclipse/zenoh" and tag == version("eclipse-zenoh")  # the same Zenoh as the services
+    assert router["restart"] == "unless-stopped"
+    (config, target), = volumes(router)
+    assert router["command"] == ["-c", target]
+    conf = zenoh.Config.from_file(str(config))  # exists and parses as a Zenoh config
+    assert json.loads(conf.get_json("mode")) == "router"
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    listen = json.loads(conf.get_json("listen/endpoints"))
+    (port,) = router["ports"]
+    host, host_port, container_port = port.split(":")
+    assert host == "127.0.0.1" and host_port == container_port == "7447"  # this host only, unless configured
+    assert any(ep.endswith(f":{container_port}") for ep in listen), listen
+    bound = interpolate(yaml.safe_load(COMPOSE.read_text()), {"ARES_ROUTER_BIND": "0.0.0.0"})
+    assert bound["services"][ROUTER]["ports"] == ["0.0.0.0:7447:7447"]
+
+
+def test_mounted_paths_exist_and_the_recorder_writes_into_its_volume(compose, capsys, monkeypatch):
+    services = project_services(compose)
+    for name, service in services.items():
+        for source, target in volumes(service):
+            assert source.exists(), f"{name}: {source} (mounted at {target}) does not exist"
+    recorder = services["recorder"]
+    cfg = resolved_config(capsys, monkeypatch, recorder["command"], environment(recorder))
+    mcap_dir = (Path("/app") / cfg["mcap"]).parent  # the image's WORKDIR is /app
+    assert any(str(mcap_dir) == target for _, target in volumes(recorder)), (cfg["mcap"], volumes(recorder))
+    replayer = services["replayer"]
+    (mocap, target), = volumes(replayer)
+    played = replayer["command"][1]
+    assert played.startswith(target + "/") and (mocap / played[len(target) + 1:]).is_file(), played
+
+
+def dockerfile() -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) of the Dockerfile, continuation lines joined, comments dropped."""
+    text = re.sub(r"\\\n", " ", DOCKERFILE.read_text())
+    return [(line.split(None, 1)[0].upper(), line.split(None, 1)[1]) for line in text.splitlines()
+            if line.strip() and not line.lstrip().startswith("#")]
+
+
+def test_the_image_installs_the_pinned_dependencies_copies_what_runs_and_warms_the_caches():
+    steps = dockerfile()
+    froms = [args for op, args in steps if op == "FROM"]
+    assert len(froms) == 1 and re.fullmatch(r"python:3\.11(\.\d+)?-slim(-\w+)?", froms[0]), froms
+    workdir = [args for op, args in steps if op == "WORKDIR"]
+    assert workdir == ["/app"]
+    runs = " && ".join(args for op, args in steps if op == "RUN")
+    assert "pip install -c constraints.txt" in runs  # exactly the pinned versions
+    copied = [args.split() for op, args in steps if op == "COPY"]
+    for *sources, _ in copied:
+        for source in sources:
+            assert (REPO / source).exists(), f"COPY {source}: not in the repository"
+    needed = {"shared", "services", "models", "pyproject.toml", "constraints.txt"}
+    assert needed <= {s for *sources, _ in copied for s in sources}
+    warm = re.findall(r"\bares (\w+)", runs)
+    assert warm == ["warm"] and "warm" in COMMANDS  # the numba cache and tables, built at build time
+    entry = [json.loads(args) for op, args in steps if op == "ENTRYPOINT"]
+    assert entry == [["ares"]]  # compose's commands are `ares` subcommands
+    ignored = (REPO / ".dockerignore").read_text().split()
+    assert {".venv", ".cache", "recordings", ".git"} <= set(ignored)  # no local caches or data in the image
