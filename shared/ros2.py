@@ -3,7 +3,8 @@
 
 The definition text comes from rosbags' typestore (ROS 2 Jazzy), not a copy of it here. Frames are
 serialized by :class:`JointStateCdr`, which caches each joint layout's name block and copies the
-arrays straight from numpy: the generic serializer takes ~65 µs for a 132-joint frame, this ~3 µs.
+arrays straight from numpy: the generic serializer takes 65–110 µs for a 132-joint frame, this
+3–7 µs (the shared 2-core machine, load average 3–4.5).
 Tests check its bytes are rosbags' ``serialize_cdr`` output and that mcap-ros2-support decodes them.
 
 Field meaning (ROS): ``header.stamp`` the frame's time (here the sim or mocap clock, as ROS's
