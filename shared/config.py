@@ -2,7 +2,8 @@
 
 Each field's ``metadata={"help": ...}`` becomes its ``--flag`` help; ``"positional": True`` makes it
 a positional argument; ``"nargs"`` fixes how many values a list flag takes (e.g. 3 for X Y Z);
-``"metavar"`` names the value; ``"parse"`` converts (and checks) each value given as a flag. Validation lives in ``__post_init__`` and raises :class:`ConfigError`.
+``"metavar"`` names the value; ``"parse"`` converts (and checks) each value given as a flag.
+Validation lives in ``__post_init__`` and raises :class:`ConfigError`.
 Environment variables are ``ARES_<FIELD>`` (lists comma-separated); ``--config FILE.toml`` holds
 the same field names (``-`` or ``_``). A list flag given twice keeps both (``--connect A --connect
 B`` is ``--connect A B``).
@@ -28,6 +29,7 @@ import dataclasses
 import inspect
 import json
 import os
+import shutil
 import sys
 import tomllib
 import types
@@ -158,8 +160,6 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 
 def _terminal_width() -> int:
-    import shutil
-
     return shutil.get_terminal_size((100, 24)).columns
 
 
@@ -195,7 +195,8 @@ def build_parser(cls: type, *, prog: str | None = None, description: str | None 
                         help="print the settings from every source (defaults, file, ARES_* environment, flags) "
                              "as JSON and exit")
     hints = typing.get_type_hints(cls)
-    owners = {name: title for base, title in _GROUPS for name in _field_names(cls, base)}
+    # a field belongs to the most basic class that declares it (ServiceConfig's fields include BusConfig's)
+    owners = {name: title for base, title in reversed(_GROUPS) for name in _field_names(cls, base)}
     groups: dict[str, argparse._ArgumentGroup] = {}
     for f in dataclasses.fields(cls):
         if not f.init or f.metadata.get("cli") is False:

@@ -42,6 +42,14 @@ def test_every_command_has_help_for_people_and_a_version(capsys, command):
     assert code == 0 and out.startswith(f"ares {command} ") and out.split()[-1][0].isdigit(), out
 
 
+def test_help_shows_the_commands_own_options_first_then_the_shared_ones(capsys):
+    _, out, _ = run(capsys, "sim", "--help")
+    at = {name: out.index(text) for name, text in [("own", "\n  --rate-hz"), ("bus", "\nZenoh bus"),
+                                                  ("connect", "\n  --connect"), ("service", "\nservice:\n"),
+                                                  ("robot", "\n  --robot")]}
+    assert at["own"] < at["bus"] < at["connect"] < at["service"] < at["robot"], at
+
+
 def test_ares_alone_lists_every_command_and_has_a_version(capsys):
     code, out, _ = run(capsys)
     assert code == 0 and all(f"  {name} " in out for name in COMMANDS)
