@@ -53,22 +53,23 @@ services:
     <<: *service
     command: ["controller"]
 
-  # One classifier per primitive (more streams: more classifiers, each with --subscribe, see docs/deploy.md).
+  # One classifier per primitive; `docker compose up --scale classifier-jab=3` runs three that share the
+  # streams (--group: each stream is classified by one of them; docs/deploy.md).
   classifier-jab:
     <<: *service
-    command: ["classify", "jab"]
+    command: ["classify", "jab", "--group", "jab"]
   classifier-hook:
     <<: *service
-    command: ["classify", "hook"]
+    command: ["classify", "hook", "--group", "hook"]
   classifier-elbow:
     <<: *service
-    command: ["classify", "elbow"]
+    command: ["classify", "elbow", "--group", "elbow"]
   classifier-shield:
     <<: *service
-    command: ["classify", "shield"]
+    command: ["classify", "shield", "--group", "shield"]
   classifier-uppercut:
     <<: *service
-    command: ["classify", "uppercut"]
+    command: ["classify", "uppercut", "--group", "uppercut"]
 
   recorder:
     <<: *service

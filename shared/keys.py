@@ -15,6 +15,7 @@ Segments in braces are single chunks (no '/'); use :func:`chunk` to check user-p
 | service/{name}/{instance}                    | every service | liveliness token                 |
 | service/{name}/{instance}/stats              | any service   | ServiceStats (JSON)              |
 | bus/check/{id}                               | ares demo     | liveliness token (bus self-check)|
+| group/{group}/{instance}                     | replicas (classify --group) | liveliness token: who shares the streams |
 | {anything}/errors                            | any service   | ErrorReport (JSON)               |
 
 A joint stream is named by its first two chunks: ``{source}/{stream}`` is ``robot/ares`` for the
@@ -86,6 +87,15 @@ def service_stats(name: str, instance: str) -> str:
 def bus_check(instance: str) -> str:
     """A short-lived liveliness token by which a program checks that two peers meet on the bus."""
     return f"bus/check/{chunk(instance, 'instance')}"
+
+
+def group_member(group: str, instance: str) -> str:
+    """A replica's token in a group that shares the joint streams (shared.shares)."""
+    return f"group/{chunk(group, 'group')}/{chunk(instance, 'instance')}"
+
+
+def group_members(group: str) -> str:
+    return f"group/{chunk(group, 'group')}/*"
 
 
 def errors(prefix: str) -> str:

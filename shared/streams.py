@@ -329,6 +329,10 @@ class StreamTable:
         self._states[key] = state
         return True
 
+    def pop(self, key: str) -> StreamState | None:
+        """Forget one stream now (e.g. another replica owns it); returns its state if it had one."""
+        return self._states.pop(key, None)
+
     def expire(self, now: float) -> list[tuple[str, StreamState]]:
         """Forget streams idle for longer than the timeout; returns them (the caller frees their handles)."""
         old = [(k, s) for k, s in self._states.items() if now - s.last_seen > self.idle_timeout_s]

@@ -101,8 +101,11 @@ def test_every_service_runs_a_real_command_as_a_client_of_the_router(compose, ca
             service["profiles"][0]]
         assert service["restart"] == expected, name
         assert service["image"] == f"ares-primitives:{version('ares-primitives')}"
-    classified = sorted(s["command"][1] for s in services.values() if s["command"][0] == "classify")
-    assert classified == primitive_names()  # one classifier per primitive, none left out
+    classifiers = [s for s in services.values() if s["command"][0] == "classify"]
+    assert sorted(s["command"][1] for s in classifiers) == primitive_names()  # one per primitive, none left out
+    for service in classifiers:  # scalable: replicas (docker compose up --scale) share the streams
+        cfg = resolved_config(capsys, monkeypatch, service["command"], environment(service))
+        assert cfg["group"] == cfg["primitive"] and cfg["instance"] is None  # unique per container: host-pid
 
 
 def test_the_router_is_the_official_image_with_its_config_mounted_and_bound_to_loopback(compose):

@@ -58,6 +58,7 @@ class ClassifierConfig(ServiceConfig):
       ares classify jab
       ares classify hook --subscribe 'mocap/*/joint_states' --publish-every 10
       ares classify path/to/punch.primitive.json --n 3
+      ares classify jab --group jab        # in each replica: they share the streams
     """
 
     primitive: str = field(default="", metadata={"help": "primitive name (models/primitives/<name>.json) or a file path",
@@ -75,6 +76,10 @@ class ClassifierConfig(ServiceConfig):
     max_streams: int = field(default=1024, metadata={"help": "most streams tracked at once (memory bound)"})
     stream_timeout_s: float = field(default=60.0, metadata={"help": "forget a stream idle this long"})
     cache_dir: str | None = field(default=None, metadata={"help": "recognition table cache (default <repo>/.cache/recognition)"})
+    group: str | None = field(default=None, metadata={
+        "help": "share the streams with every classifier started with the same --group: each stream is classified "
+                "by one of them (replicas, e.g. docker compose up --scale classifier-jab=3); default: every stream",
+        "metavar": "NAME"})
     block_results: bool = field(default=False, metadata={"help": "results use congestion control BLOCK (a slow subscriber then "
                                                                  "slows the classifier) instead of DROP"})
 
@@ -96,6 +101,11 @@ class ClassifierConfig(ServiceConfig):
             raise ConfigError(f"overload must be one of {OVERLOAD_POLICIES}, got {self.overload!r}")
         if self.stream_timeout_s <= 0:
             raise ConfigError("stream_timeout_s must be > 0")
+        if self.group is not None:
+            try:
+                keys.chunk(self.group, "group")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
 
 
 def build_classifier(primitive: Primitive, cfg: ClassifierConfig):
@@ -112,8 +122,8 @@ class ClassifierService(Service):
     name = "classifier"
 
     def __init__(self, config: ClassifierConfig, classifier) -> None:
-        if config.instance is None:
-            config.instance = classifier.primitive.name  # one process per primitive
+        if config.instance is None and config.group is None:
+            config.instance = classifier.primitive.name  # one process per primitive (replicas: host-pid)
         super().__init__(config)
         self.cfg = config
         self.clf = classifier
@@ -125,12 +135,17 @@ class ClassifierService(Service):
         self._workers: list[threading.Thread] = []
         self._rate_mark = (time.monotonic(), 0)
         self._congestion = zenoh.CongestionControl.BLOCK if config.block_results else zenoh.CongestionControl.DROP
+        self.shares = None  # shared.shares.StreamShares with --group
         for name in ("frames_in", "frames_classified", "results_published", "events_published", "dropped"):
             self.counters[name] = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         self.clf.batch(np.zeros((self.clf.n, len(self.clf.dofs))))  # load/compile the numba code before frames arrive
+        if self.cfg.group is not None:
+            from shared.shares import StreamShares
+
+            self.shares = StreamShares(self.session, self.cfg.group, self.instance)
         for key in self.cfg.subscribe:
             channel = (zenoh.handlers.RingChannel(self.cfg.queue) if self.cfg.overload == "drop-oldest"
                        else zenoh.handlers.FifoChannel(self.cfg.queue))
@@ -150,6 +165,8 @@ class ClassifierService(Service):
                 self._release(state)
                 self.log.info("stream %s idle for %.0f s: forgotten", key, self.cfg.stream_timeout_s)
             self.gauges["streams"] = float(len(self.table))
+            if self.shares is not None:
+                self.gauges["group_members"] = float(len(self.shares.members))
             self.gauges["layouts"] = float(len(self.mapper))
             t0, n0 = self._rate_mark
             if now - t0 >= 1.0:
@@ -158,6 +175,8 @@ class ClassifierService(Service):
         return 0.1
 
     def shutdown(self) -> None:
+        if self.shares is not None:
+            self.shares.close()  # the others take this one's streams over at once
         for sub in self._subs:
             sub.undeclare()  # ends the channel: a blocked recv() raises and its worker returns
         for worker in self._workers:
@@ -235,6 +254,12 @@ class ClassifierService(Service):
         return state
 
     def _process_stream(self, key: str, payloads: list[bytes]) -> None:
+        if self.shares is not None and not self.shares.owns(key):
+            self.counters["frames_not_ours"] += len(payloads)  # another replica of the group classifies them
+            gone = self.table.pop(key)
+            if gone is not None:  # it was ours: a fresh window if it comes back
+                self._release(gone)
+            return
         state = self._stream(key)
         if state is None:
             self.counters["frames_rejected"] += len(payloads)
