@@ -41,10 +41,26 @@ _EMPTY = np.empty(0)
 @lru_cache(maxsize=None)
 def definition(type_name: str = JOINT_STATE) -> bytes:
     """The ``ros2msg`` definition of a ROS 2 type with its dependencies, as rosbag2 writes it into MCAP."""
+    text, _ = _typestore().generate_msgdef(type_name, ros_version=2)
+    return text.encode()
+
+
+@lru_cache(maxsize=None)
+def _typestore():
     from rosbags.typesys import Stores, get_typestore
 
-    text, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(type_name, ros_version=2)
-    return text.encode()
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def decode_joint_state(data: bytes) -> tuple[float, tuple[str, ...], np.ndarray, np.ndarray]:
+    """(stamp s, names, positions, velocities) of a CDR JointState, by rosbags' deserializer (for
+    reading recordings back; raises ValueError when the bytes are not one)."""
+    try:
+        msg = _typestore().deserialize_cdr(bytes(data), JOINT_STATE)
+    except Exception as exc:  # rosbags raises its own error types for truncated or garbled CDR
+        raise ValueError(f"not a CDR {JOINT_STATE}: {exc}") from None
+    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    return stamp, tuple(msg.name), np.asarray(msg.position, dtype=np.float64), np.asarray(msg.velocity, dtype=np.float64)
 
 
 def stamp_parts(seconds: float) -> tuple[int, int]:

@@ -1,5 +1,6 @@
-"""Joint streams in MCAP files as the recorder writes them (``JointStateRecord`` JSON on the topic
-of the key, e.g. ``robot/ares/joint_states``): read back with the official ``mcap`` reader, and
+"""Joint streams in MCAP files as the recorder writes them (ROS 2 ``sensor_msgs/msg/JointState`` on
+the topic of the key, e.g. ``robot/ares/joint_states``; recordings made before issue 14 hold
+``JointStateRecord`` JSON there, read too): read back with the official ``mcap`` reader, and
 written through the recorder's own decoder and sink (for recordings made without the bus).
 
 Usage::
@@ -16,7 +17,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from shared import ares
+from shared import ares, ros2
 from shared.codec import CodecError, JointState, decode_message, encode_joint_state
 from shared.messages import JointStateRecord
 
@@ -36,15 +37,14 @@ def read_joint_states(path: str | Path, topic: str = "robot/ares/joint_states") 
     columns: dict[tuple[str, ...], np.ndarray] = {}
     try:
         with path.open("rb") as fh:
-            for _schema, channel, message in make_reader(fh).iter_messages():
+            for schema, channel, message in make_reader(fh).iter_messages():
                 topics.add(channel.topic)
                 if channel.topic != topic:
                     continue
                 try:
-                    record = decode_message(JointStateRecord, message.data)
-                except CodecError as exc:
+                    stamp, names, positions, seq = _frame(schema.name if schema else "", message)
+                except (CodecError, ValueError) as exc:
                     raise RecordingError(f"{path}: message {message.sequence} on {topic}: {exc}") from None
-                names = tuple(record.names)
                 cols = columns.get(names)
                 if cols is None:
                     missing = [d for d in ares.DOF_NAMES if d not in set(names)]
@@ -52,13 +52,12 @@ def read_joint_states(path: str | Path, topic: str = "robot/ares/joint_states") 
                         raise RecordingError(f"{path}: {topic} lacks the Ares DOFs {missing[:5]}")
                     where = {n: i for i, n in enumerate(names)}
                     cols = columns[names] = np.array([where[d] for d in ares.DOF_NAMES], dtype=np.intp)
-                positions = np.asarray(record.positions, dtype=np.float64)
                 if positions.shape != (len(names),):
                     raise RecordingError(f"{path}: message {message.sequence}: {len(names)} names, "
                                          f"{positions.size} positions")
-                times.append(record.stamp)
+                times.append(stamp)
                 rows.append(positions[cols])
-                seqs.append(record.seq)
+                seqs.append(seq)
     except FileNotFoundError:
         raise RecordingError(f"{path}: no such file") from None
     except (McapError, OSError, ValueError) as exc:
@@ -68,6 +67,15 @@ def read_joint_states(path: str | Path, topic: str = "robot/ares/joint_states") 
     if not rows:
         raise RecordingError(f"{path}: no joint states on {topic!r} (topics: {', '.join(sorted(topics)) or 'none'})")
     return np.array(times), np.stack(rows), np.array(seqs, dtype=np.int64)
+
+
+def _frame(schema: str, message) -> tuple[float, tuple[str, ...], np.ndarray, int]:
+    """(stamp, names, positions, seq) of one recorded joint-state message of either format."""
+    if schema == ros2.JOINT_STATE:
+        stamp, names, positions, _ = ros2.decode_joint_state(message.data)
+        return stamp, names, positions, message.sequence
+    record = decode_message(JointStateRecord, message.data)
+    return record.stamp, tuple(record.names), np.asarray(record.positions, dtype=np.float64), record.seq
 
 
 def write_joint_states(path: str | Path, times: np.ndarray, q: np.ndarray, topic: str = "robot/ares/joint_states",
