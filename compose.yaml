@@ -2,7 +2,7 @@
 # and every service in its own container, all from the one project image (Dockerfile), each a
 # Zenoh client of the router. docs/deploy.md: the layout, spreading it over machines, recordings.
 #
-#   docker compose up -d --build           # router, simulator, controller, 5 classifiers, recorder
+#   docker compose up -d --build           # router, simulator, controller, a classifier per primitive, recorder
 #   docker compose run --rm ares perform jab --target 0.56 0.15 1.47 --wait
 #   docker compose run --rm ares watch
 #   docker compose --profile replay up replayer     # a human punch from the mocap folder
@@ -70,6 +70,9 @@ services:
   classifier-uppercut:
     <<: *service
     command: ["classify", "uppercut", "--group", "uppercut"]
+  classifier-punch:
+    <<: *service
+    command: ["classify", "punch", "--group", "punch"]
 
   recorder:
     <<: *service

@@ -33,7 +33,12 @@ from shared.control.client import perform
 
 @dataclass
 class ImitatorConfig(ServiceConfig):
-    """The robot performs back the movements seen on one stream."""
+    """The robot performs back the movements seen on one stream (docs/prediction.md).
+
+    examples:
+      ares imitate --stream mocap/human
+      ares imitate --stream mocap/jab_copy --connect tcp/127.0.0.1:7447
+    """
 
     stream: str = field(default="", metadata={"help": "the stream to imitate, SOURCE/STREAM (e.g. mocap/jab_copy)"})
     by: str = field(default="target", metadata={"help": "target (the predicted end position) or params (the fitted adverbs)",

@@ -29,10 +29,10 @@ import numpy as np
 import zenoh
 
 from shared import ares, keys
-from shared.codec import CodecError, decode_message, encode_message
+from shared.codec import CodecError, decode_message, encode_message, json_encoding
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.control.posture import DEFAULT_GUARD_PATH, Posture, PostureFileError
-from shared.messages import RecognitionResult
+from shared.messages import Prediction, RecognitionResult
 from shared.prediction.model import FitSettings, MovementModel
 from shared.prediction.tracker import Predictor, TrackSettings
 from shared.primitive import Primitive, PrimitiveFileError, resolve_primitive
@@ -45,7 +45,13 @@ _FRAME, _RESULT = 0, 1
 
 @dataclass
 class PredictorConfig(ServiceConfig):
-    """Predicts the rest of recognized movements."""
+    """Predict the rest of every recognized movement: its mixing parameters, phase and duration,
+    the rest of its trajectory and where the effector will end (docs/prediction.md).
+
+    examples:
+      ares predict
+      ares predict --primitives jab hook --connect tcp/127.0.0.1:7447
+    """
 
     primitives: list[str] = field(default_factory=lambda: list(DEFAULT_PRIMITIVES), metadata={
         "help": "primitives to follow: names in models/primitives/ or .json paths (e.g. the human-fitted punch)"})
@@ -202,7 +208,7 @@ class PredictorService(Service):
         pub = self._pubs.get((source, stream, primitive))
         if pub is None:
             pub = self._pubs[(source, stream, primitive)] = self.session.declare_publisher(
-                keys.prediction(source, stream, primitive))
+                keys.prediction(source, stream, primitive), encoding=json_encoding(Prediction))
         return pub
 
     def step(self) -> float:

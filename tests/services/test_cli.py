@@ -13,6 +13,7 @@ from io import StringIO
 import pytest
 
 from services.cli import COMMANDS, main
+from shared.primitive import primitive_names
 from shared.progress import slow_step
 from tests.conftest import REPO
 
@@ -89,8 +90,8 @@ def test_flags_read_the_way_they_are_written(capsys):
 @pytest.mark.parametrize("argv, says", [
     (["perform", "--connect", "tcp/10.0.0.1:7447", "jab"], "give positional arguments first"),
     (["perform", "jab", "--target", "0.5", "0.1"], "expected 3 arguments"),
-    (["classify"], "give the primitive to classify: elbow, hook, jab, shield, uppercut"),
-    (["classify", "guard"], "'guard' is an ares-posture file, not a primitive (primitives: elbow, hook, jab"),
+    (["classify"], f"give the primitive to classify: {', '.join(primitive_names())} or a .json path"),
+    (["classify", "guard"], f"'guard' is an ares-posture file, not a primitive (primitives: {', '.join(primitive_names())})"),
     (["classify", "kick"], "no primitive 'kick'"),
     (["bench", "nope"], "no benchmark 'nope'"),
     (["warm", "kick"], "no primitive 'kick'"),
