@@ -28,6 +28,6 @@ JOINTS: tuple[str, ...] = (
 )
 DOF_NAMES: tuple[str, ...] = tuple(f"{j}_{a}" for j in JOINTS for a in AXES)
 DOF_COUNT = len(DOF_NAMES)
-LAYOUT_ID = LAYOUTS.register(DOF_NAMES)
+LAYOUT_ID = LAYOUTS.register(DOF_NAMES, pin=True)
 
 assert len(JOINTS) == 44 and DOF_COUNT == 132

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import struct
 import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TypeVar
@@ -34,6 +35,7 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ValidationError
 
+from shared import limits
 from shared.jsonmodel import format_validation_error
 
 MAGIC = b"AJ"
@@ -49,21 +51,52 @@ HEADER = _HEADER  # public for block decoders that must not redefine the layout 
 _U8 = struct.Struct("<B")
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
-MAX_JOINTS = 4096
+MAX_JOINTS = limits.MAX_JOINTS
 #: The Zenoh encoding of a binary joint frame (state or command), this module's format.
 JOINT_FRAME_ENCODING = zenoh.Encoding("application/vnd.ares.joint-frame")
 
 
 class CodecError(ValueError):
-    """A payload that cannot be decoded; the message says what is wrong with it."""
+    """A payload that cannot be decoded; the message says what is wrong with it, ``code`` names
+    the kind of fault for error reports and counters."""
+
+    code = "decode"
 
 
 class UnknownLayoutError(CodecError):
     """A frame whose layout id has not been announced yet (names not known)."""
 
+    code = "unknown_layout"
+
 
 class NonFiniteError(CodecError):
-    """A frame with NaN or infinite positions, velocities or gains."""
+    """A frame with NaN or infinite positions, velocities, gains or time stamp."""
+
+    code = "nan"
+
+
+class BadTimeError(CodecError):
+    """A time stamp outside [0, limits.MAX_TIME_S] seconds."""
+
+    code = "bad_time"
+
+
+class BadSeqError(CodecError):
+    """A sequence number outside [0, limits.MAX_SEQ]."""
+
+    code = "bad_seq"
+
+
+class TooLargeError(CodecError):
+    """A payload, name or list longer than shared.limits allows."""
+
+    code = "too_large"
+
+
+class TooDeepError(CodecError):
+    """A JSON payload nested deeper than limits.MAX_JSON_DEPTH."""
+
+    code = "too_deep"
 
 
 def layout_id(names: Sequence[str]) -> int:
@@ -73,29 +106,63 @@ def layout_id(names: Sequence[str]) -> int:
 
 
 class LayoutRegistry:
-    """Known joint-name layouts by id (thread-safe; filled by inline names and by registration)."""
+    """Known joint-name layouts by id (thread-safe; filled by inline names and by registration).
 
-    def __init__(self) -> None:
-        self._names: dict[int, tuple[str, ...]] = {}
+    Bounded: at most ``max_layouts`` announced layouts are kept, the least recently used forgotten
+    first (a publisher announces its names again about once a second); pinned ones (the robot's,
+    registered with ``pin=True``) never are.
+    """
+
+    def __init__(self, max_layouts: int = limits.MAX_LAYOUTS) -> None:
+        self.max_layouts = max_layouts
+        self._names: OrderedDict[int, tuple[str, ...]] = OrderedDict()
+        self._pinned: dict[int, tuple[str, ...]] = {}
         self._lock = threading.Lock()
+        self.evicted = 0
 
-    def register(self, names: Sequence[str]) -> int:
+    def register(self, names: Sequence[str], *, pin: bool = False) -> int:
         names = tuple(names)
-        if len(set(names)) != len(names):
-            raise CodecError("joint names must be unique")
+        check_names(names)
         lid = layout_id(names)
         with self._lock:
-            self._names[lid] = names
+            if pin:
+                self._pinned[lid] = names
+                self._names.pop(lid, None)
+            elif lid not in self._pinned:
+                self._names[lid] = names
+                self._names.move_to_end(lid)
+                while len(self._names) > self.max_layouts:
+                    self._names.popitem(last=False)
+                    self.evicted += 1
         return lid
 
     def names(self, lid: int) -> tuple[str, ...]:
-        try:
-            return self._names[lid]
-        except KeyError:
-            raise UnknownLayoutError(f"unknown joint layout {lid:016x}: its names have not been announced") from None
+        names = self._pinned.get(lid)
+        if names is not None:
+            return names
+        with self._lock:
+            names = self._names.get(lid)
+            if names is not None:
+                self._names.move_to_end(lid)
+                return names
+        raise UnknownLayoutError(f"unknown joint layout {lid:016x}: its names have not been announced")
 
     def __contains__(self, lid: int) -> bool:
-        return lid in self._names
+        return lid in self._pinned or lid in self._names
+
+    def __len__(self) -> int:
+        return len(self._pinned) + len(self._names)
+
+
+def check_names(names: Sequence[str]) -> None:
+    """Joint names: unique, at most limits.MAX_JOINTS of them, each 1..MAX_NAME_CHARS characters."""
+    if len(names) > MAX_JOINTS:
+        raise TooLargeError(f"at most {MAX_JOINTS} joints per frame, got {len(names)}")
+    if len(set(names)) != len(names):
+        raise CodecError("joint names must be unique")
+    for name in names:
+        if not 0 < len(name) <= limits.MAX_NAME_CHARS:
+            raise TooLargeError(f"joint name {limits.shown(name)} must have 1 to {limits.MAX_NAME_CHARS} characters")
 
 
 #: Process-wide registry; shared.ares registers the robot's layout on import.
@@ -181,12 +248,12 @@ def _encode(kind: int, names: Sequence[str], positions: np.ndarray, extra: np.nd
     if pos.shape != (n,):
         raise CodecError(f"{n} joint names but positions have shape {pos.shape}")
     if n > MAX_JOINTS:
-        raise CodecError(f"at most {MAX_JOINTS} joints per frame, got {n}")
+        raise TooLargeError(f"at most {MAX_JOINTS} joints per frame, got {n}")
+    _check_header(int(seq), float(stamp))
     flags = 0
     parts: list[bytes] = []
     stream_b, source_b = stream.encode(), source.encode()
-    if len(stream_b) > 255 or len(source_b) > 65535:
-        raise CodecError("stream name (≤255 bytes) or source (≤65535 bytes) too long")
+    _check_labels(stream_b, source_b)
     parts.append(_U8.pack(len(stream_b)) + stream_b + _U16.pack(len(source_b)) + source_b)
     if names_inline:
         flags |= FLAG_NAMES
@@ -201,6 +268,22 @@ def _encode(kind: int, names: Sequence[str], positions: np.ndarray, extra: np.nd
         parts.append(ext.tobytes())
     header = _HEADER.pack(MAGIC, VERSION, kind, flags, n, int(seq), float(stamp), layout_id(names), int(frame))
     return header + b"".join(parts)
+
+
+def _check_header(seq: int, stamp: float) -> None:
+    """Sequence number and time stamp of a frame against shared.limits."""
+    if not limits.seq_ok(seq):
+        raise BadSeqError(f"seq {seq} is outside [0, {limits.MAX_SEQ}]")
+    if not limits.time_ok(stamp):
+        if not np.isfinite(stamp):
+            raise NonFiniteError(f"non-finite time stamp {stamp}")
+        raise BadTimeError(f"time stamp {stamp!r} s is outside [0, {limits.MAX_TIME_S:.0f}] s")
+
+
+def _check_labels(stream_b: bytes, source_b: bytes) -> None:
+    if len(stream_b) > limits.MAX_NAME_CHARS or len(source_b) > limits.MAX_SOURCE_BYTES:
+        raise TooLargeError(f"stream name (≤ {limits.MAX_NAME_CHARS} bytes, got {len(stream_b)}) or source "
+                            f"(≤ {limits.MAX_SOURCE_BYTES} bytes, got {len(source_b)}) too long")
 
 
 def _check_magic(magic: bytes, version: int) -> None:
@@ -223,10 +306,20 @@ def frame_offsets(payload: bytes) -> tuple[int, int, int, int, int]:
     _check_magic(magic, version)
     if kind != KIND_STATE:
         raise CodecError(f"joint frame kind {kind} is not a joint state")
-    off = _HEADER.size + 1 + payload[_HEADER.size]
+    if n > MAX_JOINTS:
+        raise TooLargeError(f"at most {MAX_JOINTS} joints per frame, got {n}")
+    start = _HEADER.size + 1
+    off = start + payload[_HEADER.size]
     if off + 2 > size:
         raise CodecError("truncated joint frame header (stream name)")
-    off += 2 + int.from_bytes(payload[off:off + 2], "little")
+    source_len = int.from_bytes(payload[off:off + 2], "little")
+    _check_labels(payload[start:off], payload[off + 2:off + 2 + source_len])
+    try:  # the same UTF-8 check as the full decoder, so both accept the same frames
+        payload[start:off].decode()
+        payload[off + 2:off + 2 + source_len].decode()
+    except UnicodeDecodeError as exc:
+        raise CodecError(f"truncated or garbled joint frame header: {exc}") from None
+    off += 2 + source_len
     if flags & FLAG_NAMES:
         if off + 4 > size:
             raise CodecError("truncated joint frame header (names)")
@@ -244,16 +337,25 @@ def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfini
     _check_magic(magic, version)
     if kind not in (KIND_STATE, KIND_COMMAND):
         raise CodecError(f"unknown joint frame kind {kind}")
+    if n > MAX_JOINTS:
+        raise TooLargeError(f"at most {MAX_JOINTS} joints per frame, got {n}")
+    _check_header(seq, stamp)
     off = _HEADER.size
     try:
         (ls,) = _U8.unpack_from(buf, off)
-        stream = bytes(buf[off + 1: off + 1 + ls]).decode()
+        stream_b = bytes(buf[off + 1: off + 1 + ls])
         off += 1 + ls
         (lsrc,) = _U16.unpack_from(buf, off)
-        source = bytes(buf[off + 2: off + 2 + lsrc]).decode()
+        source_b = bytes(buf[off + 2: off + 2 + lsrc])
         off += 2 + lsrc
+        _check_labels(stream_b, source_b)
+        if off > size:
+            raise CodecError("truncated joint frame header (stream name or source)")
+        stream, source = stream_b.decode(), source_b.decode()
         if flags & FLAG_NAMES:
             (ln,) = _U32.unpack_from(buf, off)
+            if off + 4 + ln > size:
+                raise CodecError(f"truncated joint frame: {ln} bytes of names announced, {size - off - 4} left")
             names_text = bytes(buf[off + 4: off + 4 + ln]).decode()
             off += 4 + ln
             names = tuple(names_text.split("\n")) if n else ()
@@ -263,6 +365,8 @@ def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfini
                 raise CodecError("inline joint names do not match the frame's layout id")
             if lid not in registry:
                 registry.register(names)
+            else:
+                registry.names(lid)  # a use: keeps an announced layout from being forgotten first
         else:
             names = registry.names(lid)
             if len(names) != n:
@@ -299,7 +403,13 @@ def encode_message(message: BaseModel) -> bytes:
 
 
 def decode_message(cls: type[M], payload: bytes | str) -> M:
-    """Parse and validate; raises CodecError naming the bad field."""
+    """Check size and nesting (shared.limits), parse and validate; raises CodecError naming the bad
+    field (TooLargeError / TooDeepError before any parsing)."""
+    size = len(payload)
+    if size > limits.MAX_JSON_BYTES:
+        raise TooLargeError(f"{cls.__name__} of {size} bytes is larger than the limit of {limits.MAX_JSON_BYTES} bytes")
+    if not limits.json_depth_ok(payload):
+        raise TooDeepError(f"{cls.__name__} nests arrays/objects deeper than {limits.MAX_JSON_DEPTH} levels")
     try:
         return cls.model_validate_json(payload)
     except ValidationError as exc:

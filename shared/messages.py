@@ -10,7 +10,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from shared import limits
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+#: A time in seconds (sim, source or wall time) within shared.limits: a 1e300 stamp never decodes.
+Time = Annotated[float, Field(ge=0.0, le=limits.MAX_TIME_S, allow_inf_nan=False)]
+Seq = Annotated[int, Field(ge=0, le=limits.MAX_SEQ)]
+Name = Annotated[str, Field(max_length=limits.MAX_NAME_CHARS)]
+Id = Annotated[str, Field(max_length=limits.MAX_ID_CHARS)]
+Detail = Annotated[str, Field(max_length=limits.MAX_DETAIL_CHARS)]
 
 
 class Message(BaseModel):
@@ -25,12 +33,13 @@ RejectCode = Literal[
 class PerformRequest(Message):
     """Ask the controller to perform a primitive: by mixing parameters, by a target, or at the default."""
 
-    primitive: str = Field(description="primitive name, e.g. jab")
-    params: list[FiniteFloat] | None = Field(default=None, description="mixing parameters (adverb values)")
+    primitive: Name = Field(description="primitive name, e.g. jab")
+    params: list[FiniteFloat] | None = Field(default=None, max_length=limits.MAX_PARAMS,
+                                             description="mixing parameters (adverb values)")
     target: list[FiniteFloat] | None = Field(default=None, min_length=3, max_length=3,
                                              description="effector target xyz in the world frame, metres")
     duration_s: FiniteFloat | None = Field(default=None, description="duration; default interpolated from exemplars")
-    id: str | None = Field(default=None, max_length=128, description="client-chosen id; generated if absent")
+    id: Id | None = Field(default=None, description="client-chosen id; generated if absent")
     rest_s: FiniteFloat = Field(default=0.0, ge=0.0, le=600.0,
                                 description="hold the precondition posture (the guard) this long, in sim seconds, "
                                             "before starting; 0 = start as soon as it is achieved")
@@ -44,40 +53,43 @@ class PerformRequest(Message):
 
 class PerformReply(Message):
     accepted: bool
-    id: str
-    primitive: str
+    id: Id
+    primitive: Name
     code: RejectCode | None = None
-    reason: str | None = None
+    reason: Detail | None = None
     duration_s: FiniteFloat | None = None
-    params: list[FiniteFloat] | None = None
+    params: list[FiniteFloat] | None = Field(default=None, max_length=limits.MAX_PARAMS)
     queue_position: int | None = None
-    sim_time: FiniteFloat | None = None
+    sim_time: Time | None = None
 
 
-EventKind = Literal["accepted", "started", "finished", "rejected", "preempted", "posture_achieved", "posture_lost"]
+EventKind = Literal["accepted", "started", "finished", "rejected", "preempted", "aborted", "expired",
+                    "posture_achieved", "posture_lost"]
+#: The kinds that end a request for good: ``ares perform --wait`` waits for one of these.
+END_KINDS = ("finished", "preempted", "aborted", "expired")
 
 
 class ControllerEvent(Message):
     kind: EventKind
-    id: str = ""
-    primitive: str = ""
-    sim_time: FiniteFloat
-    duration_s: FiniteFloat | None = None
-    start_time: FiniteFloat | None = None
-    params: list[FiniteFloat] | None = None
-    target: list[FiniteFloat] | None = None
+    id: Id = ""
+    primitive: Name = ""
+    sim_time: Time
+    duration_s: Time | None = None
+    start_time: Time | None = None
+    params: list[FiniteFloat] | None = Field(default=None, max_length=limits.MAX_PARAMS)
+    target: list[FiniteFloat] | None = Field(default=None, max_length=3)
     code: RejectCode | None = None
-    detail: str = ""
+    detail: Detail = ""
 
 
 class RecognitionResult(Message):
     """P(C|X) of one primitive for the latest frame of one stream (§V)."""
 
-    source: str
-    stream: str
-    primitive: str
-    seq: int
-    stamp: FiniteFloat = Field(description="time of the classified frame (sim or source time), s")
+    source: Name
+    stream: Name
+    primitive: Name
+    seq: Seq
+    stamp: Time = Field(description="time of the classified frame (sim or source time), s")
     probability: FiniteFloat = Field(ge=0.0, le=1.0)
     log_likelihood_ratio: FiniteFloat = Field(description="log P(X|C) - log P(X|not C), natural log")
     decision: bool
@@ -87,11 +99,11 @@ class RecognitionResult(Message):
 
 
 class DecisionEvent(Message):
-    source: str
-    stream: str
-    primitive: str
-    seq: int
-    stamp: FiniteFloat
+    source: Name
+    stream: Name
+    primitive: Name
+    seq: Seq
+    stamp: Time
     decision: bool
     probability: FiniteFloat
 
@@ -100,20 +112,21 @@ class Prediction(Message):
     """The rest of a movement of one stream, fitted to the frames seen so far (§III: least squares
     against the interpolator's output over the mixing parameters, the start and the duration)."""
 
-    source: str
-    stream: str
-    primitive: str
-    seq: int = Field(description="seq of the newest frame the fit used")
-    stamp: FiniteFloat = Field(description="time of the newest frame the fit used (sim or source time), s")
-    params: list[FiniteFloat] = Field(description="fitted mixing parameters (adverb values, the primitive's order)")
+    source: Name
+    stream: Name
+    primitive: Name
+    seq: Seq = Field(description="seq of the newest frame the fit used")
+    stamp: Time = Field(description="time of the newest frame the fit used (sim or source time), s")
+    params: list[FiniteFloat] = Field(max_length=limits.MAX_PARAMS,
+                                      description="fitted mixing parameters (adverb values, the primitive's order)")
     phase: FiniteFloat = Field(description="fitted normalized time of the newest frame, in [0, 1]")
     residual_rad: FiniteFloat = Field(description="RMS of observed minus fitted angles over the fitted frames, rad")
-    dofs: list[str]
-    times: list[FiniteFloat] = Field(description="future times of the predicted rest, s; the last is the predicted end")
+    dofs: list[Name] = Field(max_length=limits.MAX_JOINTS)
+    times: list[Time] = Field(description="future times of the predicted rest, s; the last is the predicted end")
     positions: list[list[FiniteFloat]] = Field(description="[time][dof] predicted angles, rad")
     start_time: FiniteFloat | None = Field(default=None, description="fitted start of the movement, s (stamp's clock)")
     duration_s: FiniteFloat | None = Field(default=None, description="fitted duration of the movement, s")
-    effector: str | None = Field(default=None, description="site whose end position is predicted, e.g. l_fist")
+    effector: Name | None = Field(default=None, description="site whose end position is predicted, e.g. l_fist")
     end_position: list[FiniteFloat] | None = Field(default=None, min_length=3, max_length=3, description=(
         "predicted effector position at the end, world frame, m (forward kinematics of the predicted end "
         "angles with the stream's newest posture elsewhere)"))
@@ -125,20 +138,20 @@ class Prediction(Message):
 class ErrorReport(Message):
     """What a service rejected and why. Bad payloads are reported, never fatal."""
 
-    service: str
-    instance: str = ""
-    key: str = Field(default="", description="key the offending input arrived on")
-    code: str = Field(description="short machine-readable reason, e.g. decode, unknown_joint, nan")
-    detail: str
-    wall_time: FiniteFloat
+    service: Name
+    instance: Id = ""
+    key: str = Field(default="", max_length=limits.MAX_KEY_CHARS, description="key the offending input arrived on")
+    code: Name = Field(description="short machine-readable reason, e.g. decode, unknown_joint, nan")
+    detail: Detail
+    wall_time: Time
     count: int = Field(default=1, ge=1, description="occurrences folded into this report")
 
 
 class ServiceStats(Message):
-    service: str
-    instance: str
-    wall_time: FiniteFloat
-    uptime_s: FiniteFloat
+    service: Name
+    instance: Id
+    wall_time: Time
+    uptime_s: Time
     counters: dict[str, int] = Field(default_factory=dict)
     gauges: dict[str, float] = Field(default_factory=dict)
 
@@ -147,14 +160,14 @@ class JointStateRecord(Message):
     """JSON form of a binary JointState / JointCommand, as recorded into MCAP."""
 
     kind: Literal["state", "command"] = "state"
-    stream: str = ""
-    seq: int
-    stamp: FiniteFloat
-    names: list[str]
+    stream: Name = ""
+    seq: Seq
+    stamp: Time
+    names: list[Name] = Field(max_length=limits.MAX_JOINTS)
     positions: list[float]
     velocities: list[float] | None = None
     kp: list[float] | None = None
-    source: str = ""
+    source: str = Field(default="", max_length=limits.MAX_SOURCE_BYTES)
     frame: int = -1
 
 

@@ -22,16 +22,27 @@ import socket
 import threading
 import time
 from collections import Counter
+from dataclasses import dataclass
 
+import psutil
 import zenoh
 
-from shared import keys
+from shared import keys, limits
 from shared.bus import BusError, ReachabilityWatch, open_session, unreachable_hint
-from shared.codec import encode_message, json_encoding
+from shared.codec import LAYOUTS, encode_message, json_encoding
 from shared.config import ServiceConfig
 from shared.messages import ErrorReport, ServiceStats
 
 ERROR_REPORT_INTERVAL_S = 1.0
+
+
+@dataclass(slots=True)
+class _Fold:
+    """Rejections of one (code, key) since its last report."""
+
+    sent: float  # monotonic time of the last report
+    pending: int = 0
+    detail: str = ""
 
 
 def setup_logging(level: str = "INFO") -> None:
@@ -55,9 +66,10 @@ class Service:
         self._started_wall = time.time()
         self._error_pub: zenoh.Publisher | None = None
         self._stats_pub: zenoh.Publisher | None = None
-        self._last_error: dict[tuple[str, str], tuple[float, int]] = {}
+        self._folds: dict[tuple[str, str], _Fold] = {}
         self._error_lock = threading.Lock()
         self._token = None
+        self._process = psutil.Process()
 
     # --------------------------------------------------------------- to override
     @property
@@ -92,6 +104,7 @@ class Service:
             next_stats = time.monotonic() + self.config.stats_period_s
             while not self.stop_event.is_set():
                 wait = self.step()
+                self.flush_error_reports()
                 if self.config.stats_period_s > 0 and time.monotonic() >= next_stats:
                     self.publish_stats()
                     next_stats = time.monotonic() + self.config.stats_period_s
@@ -102,6 +115,7 @@ class Service:
             try:
                 self.shutdown()
             finally:
+                self.flush_error_reports(force=True)
                 self.publish_stats()
                 if self._token is not None:
                     self._token.undeclare()
@@ -139,25 +153,57 @@ class Service:
         signal.signal(signal.SIGINT, handler)
 
     # --------------------------------------------------------------- reporting
-    def report_error(self, code: str, detail: str, key: str = "") -> None:
-        """Count, log and publish a rejected input; repeats of one (code, key) fold into one report a second."""
-        self.counters[f"error.{code}"] += 1
+    def report_error(self, code: str, detail: str, key: str = "", count: int = 1) -> None:
+        """Count, log and publish ``count`` rejected inputs. Reports of one (code, key) are folded to
+        at most one a second: what arrives in between is added up and sent by the main loop once the
+        second is over (:meth:`flush_error_reports`), so the reports' counts always add up to the
+        ``error.<code>`` counter. Details are clipped (shared.limits): nothing is echoed whole."""
         now = time.monotonic()
         with self._error_lock:
-            last, folded = self._last_error.get((code, key), (0.0, 0))
-            if now - last < ERROR_REPORT_INTERVAL_S:
-                self._last_error[(code, key)] = (last, folded + 1)
+            self.counters[f"error.{code}"] += count
+            fold = self._folds.get((code, key))
+            if fold is not None and now - fold.sent < ERROR_REPORT_INTERVAL_S:
+                fold.pending += count
+                fold.detail = detail
                 return
-            self._last_error[(code, key)] = (now, 0)
-        self.log.warning("rejected input on %s: %s: %s", key or "-", code, detail)
+            if len(self._folds) >= limits.MAX_TRACKED_KEYS:  # many keys: send what is folded, forget the rest
+                self._folds = {k: f for k, f in self._folds.items() if f.pending}
+            self._folds[(code, key)] = _Fold(sent=now)
+        self._publish_error(code, key, detail, count)
+
+    def flush_error_reports(self, force: bool = False) -> None:
+        """Send the counts folded into a (code, key) over the last second (all of them if ``force``)."""
+        now = time.monotonic()
+        due = []
+        with self._error_lock:
+            for (code, key), fold in list(self._folds.items()):
+                if fold.pending and (force or now - fold.sent >= ERROR_REPORT_INTERVAL_S):
+                    due.append((code, key, fold.detail, fold.pending))
+                    fold.pending, fold.sent, fold.detail = 0, now, ""
+                elif not fold.pending and now - fold.sent >= ERROR_REPORT_INTERVAL_S:
+                    del self._folds[(code, key)]
+        for code, key, detail, count in due:
+            self._publish_error(code, key, detail, count)
+
+    def _publish_error(self, code: str, key: str, detail: str, count: int) -> None:
+        detail = limits.clip(detail)
+        shown_key = limits.clip(key, limits.MAX_KEY_CHARS)
+        self.log.warning("rejected input on %s: %s: %s%s", shown_key or "-", code, detail,
+                         f" (x{count})" if count > 1 else "")
         if self._error_pub is not None:
-            report = ErrorReport(service=self.name, instance=self.instance, key=key, code=code,
-                                 detail=detail, wall_time=time.time(), count=folded + 1)
-            self._error_pub.put(encode_message(report))
+            report = ErrorReport(service=self.name, instance=self.instance, key=shown_key, code=limits.clip(code, 64),
+                                 detail=detail, wall_time=time.time(), count=count)
+            try:
+                self._error_pub.put(encode_message(report))
+            except zenoh.ZError:  # session already closing
+                pass
 
     def publish_stats(self) -> None:
         if self._stats_pub is None:
             return
+        # memory, for soak tests and operators: resident set and the joint layouts remembered
+        self.gauges["rss_mb"] = self._process.memory_info().rss / 2**20
+        self.gauges["layouts_registered"] = float(len(LAYOUTS))
         stats = ServiceStats(service=self.name, instance=self.instance, wall_time=time.time(),
                              uptime_s=time.time() - self._started_wall, counters=dict(self.counters),
                              gauges=dict(self.gauges))

@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared import codec
+from shared import codec, limits
 from shared.codec import (FLAG_GAINS, FLAG_NAMES, FLAG_VELOCITIES, LAYOUTS, CodecError, frame_offsets,
-                           LayoutRegistry, NonFiniteError, UnknownLayoutError)
+                           LayoutRegistry, UnknownLayoutError)
 
 # The codec's fixed header; reused (not redefined) so the fast path can never drift from it.
 _HEADER: struct.Struct = codec.HEADER
@@ -42,7 +42,7 @@ _HDR = _HEADER.size
 class BadFrames:
     """Frames rejected from a block: why, and how many in a row."""
 
-    code: str  # decode | wrong_width | unknown_layout | missing_joints | nan
+    code: str  # decode | wrong_width | unknown_layout | missing_joints | nan | bad_time | bad_seq | too_large
     detail: str
     count: int = 1
 
@@ -63,7 +63,8 @@ class LayoutMapper:
     Memory is bounded: at most ``max_layouts`` plans are kept (least recently used dropped).
     """
 
-    def __init__(self, dofs: Sequence[str], registry: LayoutRegistry = LAYOUTS, max_layouts: int = 256) -> None:
+    def __init__(self, dofs: Sequence[str], registry: LayoutRegistry = LAYOUTS,
+                 max_layouts: int = limits.MAX_LAYOUTS) -> None:
         self.dofs = tuple(dofs)
         self.registry = registry
         self.max_layouts = max_layouts
@@ -103,7 +104,7 @@ class Block:
 
 
 class _WidthError(CodecError):
-    pass
+    code = "wrong_width"
 
 
 def _decode_one(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.ndarray]:
@@ -111,9 +112,7 @@ def _decode_one(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.nd
     _lid, _flags, n, _off, need = frame_offsets(payload)
     if len(payload) != need:
         raise _WidthError(f"frame says {n} joints, which needs {need} bytes, but it has {len(payload)}")
-    js = codec.decode_joint_state(payload, mapper.registry)
-    if not np.isfinite(js.stamp):
-        raise NonFiniteError(f"non-finite time stamp {js.stamp}")
+    js = codec.decode_joint_state(payload, mapper.registry)  # checks seq and stamp (shared.limits)
     plan = mapper.plan(js.layout)
     if plan.index is None:
         raise _MissingJoints(plan)
@@ -121,6 +120,8 @@ def _decode_one(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.nd
 
 
 class _MissingJoints(CodecError):
+    code = "missing_joints"
+
     def __init__(self, plan: LayoutPlan) -> None:
         shown = ", ".join(plan.missing[:6]) + (" …" if len(plan.missing) > 6 else "")
         super().__init__(f"layout {plan.layout:016x} ({len(plan.names)} joints) lacks {len(plan.missing)} "
@@ -128,16 +129,9 @@ class _MissingJoints(CodecError):
 
 
 def error_code(exc: CodecError) -> str:
-    """The error code of a rejected frame: decode, wrong_width, unknown_layout, missing_joints or nan."""
-    if isinstance(exc, UnknownLayoutError):
-        return "unknown_layout"
-    if isinstance(exc, NonFiniteError):
-        return "nan"
-    if isinstance(exc, _WidthError):
-        return "wrong_width"
-    if isinstance(exc, _MissingJoints):
-        return "missing_joints"
-    return "decode"
+    """The error code of a rejected frame: decode, wrong_width, unknown_layout, missing_joints, nan,
+    bad_time, bad_seq or too_large (``exc.code``)."""
+    return exc.code
 
 
 def _uniform(mat: np.ndarray, off: int) -> bool:
@@ -161,8 +155,9 @@ def decode_single(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.
         raise _MissingJoints(plan)
     pos = np.frombuffer(payload, dtype="<f8", count=n, offset=off)
     _m, _v, _k, _f, _n, seq, stamp, _l, _fr = _HEADER.unpack_from(payload, 0)
-    # one reduction instead of isfinite().all(): any NaN/inf makes the sum non-finite (|q| << 1e308)
-    if not (math.isfinite(pos.sum()) and math.isfinite(stamp)) or (
+    # one reduction instead of isfinite().all(): any NaN/inf makes the sum non-finite (|q| << 1e308);
+    # a time or seq outside shared.limits goes to the codec too, which words the rejection
+    if not (math.isfinite(pos.sum()) and 0.0 <= stamp <= limits.MAX_TIME_S and 0 <= seq <= limits.MAX_SEQ) or (
             need > off + 8 * n and not math.isfinite(np.frombuffer(payload, "<f8", n, off + 8 * n).sum())):
         return _decode_one(payload, mapper)  # the codec names the bad joints
     return seq, stamp, pos[plan.index]
@@ -229,14 +224,31 @@ def decode_block(payloads: Sequence[bytes], mapper: LayoutMapper) -> Block:
         pos_all = np.ascontiguousarray(mat[:, off:off + 8 * n]).view("<f8")
         seq = np.ascontiguousarray(mat[:, 8:16]).view("<i8").ravel()
         stamp = np.ascontiguousarray(mat[:, 16:24]).view("<f8").ravel()
-        finite = np.isfinite(pos_all).all(axis=1) & np.isfinite(stamp)
+        # the codec's order: seq, then a non-finite stamp, then a stamp out of range
+        bad_seq = (seq < 0) | (seq > limits.MAX_SEQ)
+        nan_stamp = ~bad_seq & ~np.isfinite(stamp)
+        bad_time = ~bad_seq & ~nan_stamp & ((stamp < 0.0) | (stamp > limits.MAX_TIME_S))
+        out = bad_seq | nan_stamp | bad_time
+        if out.any():
+            for code, mask, what in (("bad_seq", bad_seq, f"seq outside [0, {limits.MAX_SEQ}]"),
+                                     ("nan", nan_stamp, "non-finite time stamp"),
+                                     ("bad_time", bad_time, f"time stamp outside [0, {limits.MAX_TIME_S:.0f}] s")):
+                if mask.any():
+                    first = int(np.flatnonzero(mask)[0])
+                    reject(code, f"{what} in {int(mask.sum())} frame(s), e.g. seq {int(seq[first])} "
+                           f"stamp {float(stamp[first])!r}", int(mask.sum()))
+            keep = ~out
+            seq, stamp, pos_all, mat = seq[keep], stamp[keep], pos_all[keep], mat[keep]
+            if not len(seq):
+                continue
+        finite = np.isfinite(pos_all).all(axis=1)
         if flags & (FLAG_VELOCITIES | FLAG_GAINS):
             finite &= np.isfinite(np.ascontiguousarray(mat[:, off + 8 * n:off + 16 * n]).view("<f8")).all(axis=1)
         if not finite.all():
             nbad = int((~finite).sum())
             first = int(np.flatnonzero(~finite)[0])
             cols = np.flatnonzero(~np.isfinite(pos_all[first]))[:5]
-            what = [plan.names[c] for c in cols] or ["time stamp or velocities"]
+            what = [plan.names[c] for c in cols] or ["velocities"]
             reject("nan", f"non-finite values in {nbad} frame(s), e.g. seq {int(seq[first])}: {what}", nbad)
             seq, stamp, pos_all = seq[finite], stamp[finite], pos_all[finite]
         seqs.append(seq)
@@ -264,6 +276,7 @@ class StreamState:
     decision: bool = False
     last_seen: float = 0.0  # monotonic seconds
     dropped: int = 0  # frames missing from the sequence numbers
+    seq_jumps: int = 0  # forward seq jumps beyond limits.MAX_SEQ_GAP: discontinuities, not losses
     resets: int = 0
     extra: dict = field(default_factory=dict)  # the service's per-stream handles (publishers, encoders)
 
@@ -278,11 +291,12 @@ class Segment:
 
 
 def advance(state: StreamState, seq: int, stamp: float) -> tuple[int, bool]:
-    """One frame's bookkeeping, the scalar twin of :func:`split_segments`: (missing frames, went backwards)."""
+    """One frame's bookkeeping, the scalar twin of :func:`split_segments`: (missing frames, went
+    backwards). A jump beyond limits.MAX_SEQ_GAP counts nothing missing; it adds to ``state.seq_jumps``."""
     if stamp < state.last_stamp:
         return 0, True
-    last = state.last_seq
-    missing = seq - last - 1 if last is not None and seq > last + 1 else 0
+    missing, jumped = limits.seq_gap(state.last_seq, seq)
+    state.seq_jumps += jumped
     return missing, False
 
 
@@ -291,7 +305,8 @@ def split_segments(state: StreamState, seq: np.ndarray, stamp: np.ndarray) -> tu
 
     Returns the segments and the number of missing frames (gaps ``seq[i] - seq[i-1] - 1 > 0``
     within a segment, and against the previous block). A segment after a backwards step
-    restarts numbering: no gap is counted across it.
+    restarts numbering: no gap is counted across it. A gap beyond limits.MAX_SEQ_GAP is a
+    discontinuity, not a loss (:func:`shared.limits.seq_gap`): it adds to ``state.seq_jumps``.
     """
     T = len(seq)
     if T == 0:
@@ -305,7 +320,9 @@ def split_segments(state: StreamState, seq: np.ndarray, stamp: np.ndarray) -> tu
     gaps = seq - prev_seq - 1
     if back.size:
         gaps[back] = 0
-    missing = int(gaps[gaps > 0].sum())
+    jumps = gaps > limits.MAX_SEQ_GAP
+    state.seq_jumps += int(jumps.sum())
+    missing = int(gaps[(gaps > 0) & ~jumps].sum())
     backs = set(back.tolist())
     segments = [Segment(a, b, a in backs) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     return segments, missing

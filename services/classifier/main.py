@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from shared import keys
+from shared import keys, limits
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.primitive import Primitive, PrimitiveFileError, primitive_names, resolve_primitive
 from shared.progress import slow_step
@@ -278,6 +278,13 @@ class ClassifierService(Service):
         state.frames = 0
         state.resets += 1
 
+    def _count_jumps(self, key: str, state: StreamState, jumps: int, seq: int) -> None:
+        """Seq jumps too large to be losses (shared.limits.seq_gap): counted and reported, not dropped."""
+        if jumps:
+            self.counters["seq_jumps"] += jumps
+            self.report_error("seq_jump", f"seq jumped by more than {limits.MAX_SEQ_GAP} (to {seq} from "
+                              f"{state.last_seq}): not counted as dropped frames", key, count=jumps)
+
     def _one_frame(self, key: str, state: StreamState, payload: bytes) -> None:
         """Per-frame path (a frame or two at a time: low rates, many streams): decode, push, publish."""
         try:
@@ -286,12 +293,14 @@ class ClassifierService(Service):
             self.counters["frames_rejected"] += 1
             self.report_error(error_code(exc), str(exc), key)
             return
+        jumps = state.seq_jumps
         missing, backwards = advance(state, seq, stamp)
         if backwards:
             self._reset(key, state, seq, stamp)
         elif missing:
             state.dropped += missing
             self.counters["dropped"] += missing
+        self._count_jumps(key, state, state.seq_jumps - jumps, seq)
         r = self.clf.push(state.recognizer, q)
         state.last_seq, state.last_stamp = seq, stamp
         state.frames += 1
@@ -323,13 +332,15 @@ class ClassifierService(Service):
         block = decode_block(payloads, self.mapper)
         for bad in block.bad:
             self.counters["frames_rejected"] += bad.count
-            self.report_error(bad.code, bad.detail + (f" ({bad.count} frames)" if bad.count > 1 else ""), key)
+            self.report_error(bad.code, bad.detail, key, count=bad.count)
         if len(block) == 0:
             return
+        jumps = state.seq_jumps
         segments, missing = split_segments(state, block.seq, block.stamp)
         if missing:
             state.dropped += missing
             self.counters["dropped"] += missing
+        self._count_jumps(key, state, state.seq_jumps - jumps, int(block.seq[-1]))
         for seg in segments:
             if seg.reset:
                 self._reset(key, state, int(block.seq[seg.start]), float(block.stamp[seg.start]))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import time
 from dataclasses import dataclass, field
 
@@ -44,11 +45,15 @@ class RecorderConfig(ServiceConfig):
     rotate_bytes: int = field(default=0, metadata=_h("start a new MCAP file after this many bytes (0 = never)"))
     rotate_seconds: float = field(default=0.0, metadata=_h("start a new MCAP file after this many seconds (0 = never)"))
     compression: str = field(default="zstd", metadata=_h("MCAP chunk compression", choices=sorted(COMPRESSION)))
-    queue_capacity: int = field(default=200_000, metadata=_h("samples buffered per subscription before Zenoh back-pressures"))
+    queue_capacity: int = field(default=50_000, metadata=_h("samples buffered per subscription before Zenoh back-pressures"))
+    mcap_queue: int = field(default=10_000, metadata=_h(
+        "records waiting for the MCAP writer beyond which no more samples are taken (memory bound; back-pressure)"))
     rrd: str | None = field(default=None, metadata=_h("Rerun .rrd file to write ({time} = UTC start time)", metavar="FILE"))
     rerun_connect: str | None = field(default=None, metadata=_h("stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy", metavar="URL"))
     rerun_serve: bool = field(default=False, metadata=_h("serve the Rerun stream over gRPC for viewers to connect"))
     rerun_bind: str = field(default="127.0.0.1", metadata=_h("address --rerun-serve binds to (loopback by default)"))
+    rerun_allow_remote: bool = field(default=False, metadata=_h(
+        "let --rerun-bind be an address other hosts reach (the Rerun server has no authentication)"))
     rerun_port: int = field(default=9876, metadata=_h("port of --rerun-serve"))
     rerun_robot_hz: float = field(default=30.0, metadata=_h("max rate of 3D robot poses per stream in Rerun (0 = every frame)"))
     rerun_threshold: float | None = field(default=0.5, metadata=_h(
@@ -79,8 +84,12 @@ class RecorderConfig(ServiceConfig):
             raise ConfigError("chunk_seconds must be > 0")
         if self.rotate_bytes < 0 or self.rotate_seconds < 0:
             raise ConfigError("rotate_bytes and rotate_seconds must be ≥ 0")
-        if self.queue_capacity < 1 or self.rerun_queue < 1:
-            raise ConfigError("queue_capacity and rerun_queue must be ≥ 1")
+        if self.queue_capacity < 1 or self.rerun_queue < 1 or self.mcap_queue < 1:
+            raise ConfigError("queue_capacity, mcap_queue and rerun_queue must be ≥ 1")
+        if self.rerun_serve and not self.rerun_allow_remote and not is_loopback_address(self.rerun_bind):
+            raise ConfigError(f"rerun_bind {self.rerun_bind!r} is reachable from other hosts and the Rerun server has "
+                              "no authentication: bind 127.0.0.1 (view it through an SSH tunnel) or pass "
+                              "--rerun-allow-remote to accept that")
         if not 0 < self.rerun_port < 65536:
             raise ConfigError(f"rerun_port must be a TCP port, got {self.rerun_port}")
         if self.rerun_robot_hz < 0 or self.foxglove_hz < 0:
@@ -91,6 +100,16 @@ class RecorderConfig(ServiceConfig):
     @property
     def rerun_enabled(self) -> bool:
         return bool(self.rrd or self.rerun_connect or self.rerun_serve)
+
+
+def is_loopback_address(address: str) -> bool:
+    """Whether ``address`` (an IP literal or ``localhost``) is loopback; names and 0.0.0.0 are not."""
+    if address == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(address.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def expand(path: str, started: float) -> str:

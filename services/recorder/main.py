@@ -20,13 +20,13 @@ from importlib.metadata import PackageNotFoundError, version
 
 import zenoh
 
-from services.recorder.config import RecorderConfig, expand
-from shared import ros2
+from services.recorder.config import RecorderConfig, expand, is_loopback_address
+from shared import limits, ros2
 from shared.bus import sample_time_ns
 from shared.config import load_config
 from shared.recording.figures import resolve
 from shared.recording.mcap_sink import McapSink, McapWriterThread
-from shared.recording.topics import Decoded, Decoder
+from shared.recording.topics import CONTIGUOUS_SEQ, Decoded, Decoder
 from shared.service import Service
 
 POLL_BATCH = 4096
@@ -61,9 +61,9 @@ class Recorder(Service):
         self.writer: McapWriterThread | None = None
         self.rerun = None  # shared.recording.rerun_log.RerunThread when enabled
         self.started_wall = time.time()
-        self._last_seq: dict[str, int] = {}
+        self._last_seq: limits.BoundedDict = limits.BoundedDict(limits.MAX_TRACKED_KEYS)
         self.foxglove = None  # shared.recording.foxglove.FoxgloveScene when MCAP and --foxglove
-        self._channel_metadata: dict[str, dict[str, str]] = {}
+        self._channel_metadata: limits.BoundedDict = limits.BoundedDict(limits.MAX_TRACKED_KEYS)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -94,6 +94,10 @@ class Recorder(Service):
             from shared.recording.rerun_log import RerunThread  # rerun loads only when asked for
 
             rrd = expand(cfg.rrd, self.started_wall) if cfg.rrd else None
+            if cfg.rerun_serve and not is_loopback_address(cfg.rerun_bind):
+                self.log.warning("Rerun gRPC server on %s:%d is reachable from other hosts and has no "
+                                 "authentication: anyone who can reach it sees the recording (--rerun-allow-remote)",
+                                 cfg.rerun_bind, cfg.rerun_port)
             self.rerun = RerunThread.from_config(cfg, rrd, self.log)
             if self.writer is not None:
                 writer_queue = self.writer.queue
@@ -133,11 +137,17 @@ class Recorder(Service):
         if self.rerun is not None:
             self.counters["rerun_logged"] = self.rerun.logged
             self.counters["rerun_dropped"] = self.rerun.dropped
+            self.counters["rerun_skipped"] = self.rerun.logger.skipped
         return 0.0 if got else IDLE_WAIT_S
 
     def poll(self) -> int:
         """Take what the subscriptions hold (up to a batch each), decode it and hand it on."""
         got = 0
+        if self.writer is not None and len(self.writer.queue) >= self.config.mcap_queue:
+            # The writer is a full queue behind: leave samples in Zenoh's bounded FIFOs (back-pressure
+            # to the publishers) rather than grow this process; counted, never dropped here.
+            self.counters["writer_full"] += 1
+            return 0
         for handler in list(self.handlers):
             for _ in range(POLL_BATCH):
                 try:
@@ -179,20 +189,23 @@ class Recorder(Service):
         if rec.error is not None:
             self.counters["raw"] += 1
             self.report_error(rec.error, rec.detail, key)
-        else:
-            self._check_gap(key, getattr(rec.value, "seq", None))
+        elif self.decoder.kind(key) in CONTIGUOUS_SEQ:
+            self._check_gap(key, rec.value.seq)
             if self.foxglove is not None and rec.schema == ros2.JOINT_STATE:
                 rec.extra += tuple(self.foxglove.records(key, rec.value, now))
         self.emit(rec, now, self._metadata(rec.topic, sample))
 
-    def _check_gap(self, key: str, seq: int | None) -> None:
-        """Count frames missing before this one (seq jumps): what Zenoh dropped upstream, or what the
-        publisher never sent; a restart (seq going back) starts over."""
-        if seq is None:
-            return
-        last = self._last_seq.get(key)
-        if last is not None and seq > last + 1:
-            self.counters["seq_gaps"] += seq - last - 1
+    def _check_gap(self, key: str, seq: int) -> None:
+        """Count frames missing before this one on a stream whose seq is contiguous (joint frames):
+        what Zenoh dropped upstream, or what the publisher never sent. A restart (seq going back)
+        starts over; a jump too large to be losses (shared.limits.seq_gap) is counted apart."""
+        missing, jumped = limits.seq_gap(self._last_seq.get(key), seq)
+        if missing:
+            self.counters["seq_gaps"] += missing
+        if jumped:
+            self.counters["seq_jumps"] += 1
+            self.report_error("seq_jump", f"seq jumped by more than {limits.MAX_SEQ_GAP} (to {seq}): "
+                              "not counted as frames missing", key)
         self._last_seq[key] = seq
 
     def _metadata(self, topic: str, sample: zenoh.Sample) -> dict[str, str]:

@@ -162,7 +162,7 @@ class Simulator(Service):
             return
         except CodecError as exc:
             # the codec checks the byte size against the joint count: that is a length error
-            code = "wrong_length" if "should be" in str(exc) else "decode"
+            code = "wrong_length" if "should be" in str(exc) else exc.code
             self.report_error(code, str(exc), self.command_key)
             return
         except Exception as exc:  # a bug here must not kill the subscriber or the service

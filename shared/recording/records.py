@@ -28,7 +28,7 @@ class RawRecord(Message):
     error: str = Field(description="short reason, e.g. decode, unknown_layout, nonfinite, unknown_key")
     detail: str = ""
     size: int = Field(ge=0, description="payload size in bytes")
-    payload_base64: str
+    payload_base64: str = Field(description="the payload, base64; its first shared.limits.MAX_JSON_BYTES bytes when longer")
 
 
 class LivelinessRecord(Message):

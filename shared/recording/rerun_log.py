@@ -36,6 +36,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from shared import limits
 from shared.codec import JointCommand, JointState
 from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionResult
 from shared.recording.figures import FigurePlaces, resolve
@@ -44,6 +45,7 @@ from shared.recording.topics import Decoded, RAW_PREFIX
 
 log = logging.getLogger(__name__)
 APP_ID = "ares"
+MAX_SERIES = 16 * limits.MAX_RERUN_STREAMS  # scalar plots (stream x primitive); more are not drawn
 #: The timeline every entity is on (robot, mocap, recognition, logs): the blueprint selects it.
 TIMELINE = "wall_time"
 #: Plots show the last this many seconds up to the time cursor ...
@@ -219,7 +221,7 @@ class RerunLogger:
         self.prediction_period = 1.0 / prediction_hz if prediction_hz > 0 else 0.0
         self.threshold = threshold
         self._last_q: dict[str, np.ndarray] = {}
-        self._last_prediction: dict[str, float] = {}
+        self._last_prediction: limits.BoundedDict = limits.BoundedDict(MAX_SERIES)
         self.batch_rows = batch_rows
         self.batch_seconds = batch_seconds
         self._series: dict[str, _Series] = {}
@@ -235,12 +237,14 @@ class RerunLogger:
             self.geoms = RobotGeoms.load(robot_model)
         self.streams: list[tuple[str, str]] = [("robot", robot_id)]
         self._last_pose: dict[str, float] = {}
-        self._plot_index: dict[tuple[str, ...], list[tuple[str, np.ndarray]]] = {}
+        self._plot_index: limits.BoundedDict = limits.BoundedDict(limits.MAX_LAYOUTS)  # by joint layout
+        self.skipped = 0  # messages of streams or series beyond the caps (recorded into MCAP only)
+        self._warned_streams = False
         self._series_named: set[str] = set()
         self.places = FigurePlaces()
         self._placed: set[str] = set()
         self._threshold_at: dict[str, float] = {}
-        self._tracks: dict[tuple[str, str], _Track] = {}  # (stream base, primitive) -> the movement being predicted
+        self._tracks: limits.BoundedDict = limits.BoundedDict(MAX_SERIES)  # (stream base, primitive) -> movement predicted
         self.logged = 0
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._log = {RecognitionResult: self.log_recognition, ControllerEvent: self.log_controller_event,
@@ -251,6 +255,9 @@ class RerunLogger:
     def _scalars(self, path: str, timeline: str, t: float, wall_ns: int, values: np.ndarray) -> None:
         series = self._series.get(path)
         if series is None:
+            if len(self._series) >= MAX_SERIES:  # names on the bus are untrusted: bounded memory
+                self.skipped += 1
+                return
             series = self._series[path] = _Series(timeline)
         elif series.timeline != timeline:
             series.send(self.rec, path)
@@ -269,10 +276,21 @@ class RerunLogger:
     def blueprint(self) -> rrb.Blueprint:
         return blueprint(self.streams, [p for p in self.primitives if p != "extra"] or [])
 
-    def _stream_known(self, src: str, stream: str) -> None:
-        if (src, stream) not in self.streams:
-            self.streams.append((src, stream))
-            self.rec.send_blueprint(self.blueprint())  # a plot for the new stream
+    def _stream_known(self, src: str, stream: str) -> bool:
+        """Whether the stream is drawn: the first limits.MAX_RERUN_STREAMS are (a plot each), the
+        rest only go into MCAP (counted in ``skipped``), so a flood of stream names cannot grow this."""
+        if (src, stream) in self.streams:
+            return True
+        if len(self.streams) >= limits.MAX_RERUN_STREAMS:
+            self.skipped += 1
+            if not self._warned_streams:
+                log.warning("Rerun: more than %d streams; %s/%s and later ones are recorded into MCAP only",
+                            limits.MAX_RERUN_STREAMS, src, stream)
+                self._warned_streams = True
+            return False
+        self.streams.append((src, stream))
+        self.rec.send_blueprint(self.blueprint())  # a plot for the new stream
+        return True
 
     def _time(self, log_ns: int, src: str | None, t: float | None) -> None:
         self.rec.reset_time()
@@ -300,10 +318,11 @@ class RerunLogger:
         self._time(log_ns, None, None)
         self.rec.log("log/raw", rr.TextLog(f"{item.topic[len(RAW_PREFIX):]}: {item.error}: {item.detail}", level="WARN"))
 
-    def log_recognition(self, item: Decoded, log_ns: int) -> None:
+    def log_recognition(self, item: Decoded, log_ns: int) -> bool | None:
         r: RecognitionResult = item.value
+        if not self._stream_known(r.source, r.stream):
+            return False
         self._time(log_ns, r.source, r.stamp)
-        self._stream_known(r.source, r.stream)
         base = f"recognition/{r.source}/{r.stream}"
         index = list(self.primitives).index(r.primitive) if r.primitive in self.primitives else len(self.primitives)
         self._name_series(f"{base}/{r.primitive}", [r.primitive], [primitive_color(r.primitive, index)], 2.0)
@@ -359,7 +378,7 @@ class RerunLogger:
         stream's poses (see :meth:`_observed`)."""
         p: Prediction = item.value
         effector = self.effectors.get(p.primitive) or p.effector
-        if self.geoms is None or effector is None or not p.positions:
+        if self.geoms is None or effector is None or not p.positions or (p.source, p.stream) not in self.streams:
             return False
         base = f"{p.source}/{p.stream}"
         track = self._tracks.get((base, p.primitive))
@@ -395,10 +414,11 @@ class RerunLogger:
             if len(track.points) >= 2:
                 log_observed_path(self.rec, f"world/{base}/observed/{primitive}", track.points)
 
-    def log_joint_state(self, item: Decoded, log_ns: int) -> None:
+    def log_joint_state(self, item: Decoded, log_ns: int) -> bool | None:
         js: JointState = item.value
         src, stream = item.topic.split("/")[:2]
-        self._stream_known(src, stream)
+        if not self._stream_known(src, stream):
+            return False
         self._time(log_ns, src, js.stamp)
         base = f"{src}/{stream}"
         if self.geoms is not None:

@@ -25,13 +25,12 @@ from dataclasses import dataclass
 import orjson
 import zenoh
 
-from shared import keys
+from shared import keys, limits
 from shared.codec import (
     CodecError,
     JointCommand,
     JointState,
     NonFiniteError,
-    UnknownLayoutError,
     decode_joint_command,
     decode_joint_state,
     decode_message,
@@ -64,7 +63,9 @@ TIME_FIELD: dict[str, str] = {
     "Prediction": "stamp", "ErrorReport": "wall_time", "ServiceStats": "wall_time", "PerformReply": "sim_time",
 }
 _COMPILED = tuple((zenoh.KeyExpr(p), kind) for p, kind in PATTERNS)
-_U64_MAX = 2**64 - 1
+#: Kinds whose ``seq`` goes up by one a message, so that a gap means lost messages (joint frames).
+#: Recognition results and events carry the seq of the frame they are about: sparse by design.
+CONTIGUOUS_SEQ = frozenset({JOINT_STATE, JOINT_COMMAND})
 
 
 def kind_of(key: str) -> str | None:
@@ -77,11 +78,11 @@ def kind_of(key: str) -> str | None:
 
 
 def seconds_to_ns(seconds: float, fallback: int) -> int:
-    """Seconds as integer ns for MCAP (uint64); ``fallback`` when negative, huge or not finite."""
-    if not math.isfinite(seconds) or seconds < 0:
+    """Seconds as integer ns for MCAP (uint64); ``fallback`` unless a valid time (shared.limits:
+    finite, in [0, MAX_TIME_S], so the product never overflows)."""
+    if not limits.time_ok(seconds):
         return fallback
-    ns = int(round(seconds * 1e9))
-    return ns if ns <= _U64_MAX else fallback
+    return int(round(seconds * 1e9))
 
 
 @dataclass(slots=True)
@@ -106,10 +107,11 @@ class Decoder:
     """Turns (key, payload) into :class:`Decoded`; caches each key's kind and each layout's names JSON."""
 
     def __init__(self) -> None:
-        self._kinds: dict[str, str | None] = {}
-        self._names_json: dict[tuple[str, ...], orjson.Fragment] = {}
+        # Bounded (shared.limits): keys and layouts come from the bus, so their number is untrusted.
+        self._kinds: limits.BoundedDict = limits.BoundedDict(limits.MAX_TRACKED_KEYS)
+        self._names_json: limits.BoundedDict = limits.BoundedDict(limits.MAX_LAYOUTS)
         self._names_by_id: dict[int, tuple[tuple[str, ...], orjson.Fragment]] = {}
-        self._seq: dict[str, int] = {}
+        self._seq: limits.BoundedDict = limits.BoundedDict(limits.MAX_TRACKED_KEYS)
         self._cdr = ros2.JointStateCdr()
 
     def kind(self, key: str) -> str | None:
@@ -129,12 +131,10 @@ class Decoder:
             if kind == JOINT_COMMAND:
                 return self._joint(key, decode_joint_command(payload), "command", recv_ns)
             msg = decode_message(MESSAGE_TYPES[kind], payload)
-        except UnknownLayoutError as exc:
-            return raw(key, payload, recv_ns, "unknown_layout", str(exc))
         except NonFiniteError as exc:
             return raw(key, payload, recv_ns, "nonfinite", str(exc))
-        except CodecError as exc:
-            return raw(key, payload, recv_ns, "decode", str(exc))
+        except CodecError as exc:  # unknown_layout, bad_time, bad_seq, too_large, too_deep, decode
+            return raw(key, payload, recv_ns, exc.code, str(exc))
         except Exception as exc:  # a decoder bug must cost one message, never the recording
             return raw(key, payload, recv_ns, "internal", f"{type(exc).__name__}: {exc}")
         field = TIME_FIELD.get(kind)
@@ -161,7 +161,7 @@ class Decoder:
         fragment = self._names_json.get(names)
         if fragment is None:
             fragment = self._names_json[names] = orjson.Fragment(orjson.dumps(list(names)))
-        if len(self._names_by_id) > 1000:
+        if len(self._names_by_id) > limits.MAX_LAYOUTS:
             self._names_by_id.clear()
         self._names_by_id[id(names)] = (names, fragment)
         return fragment
@@ -191,7 +191,8 @@ class Decoder:
 
 
 def raw(key: str, payload: bytes, recv_ns: int, error: str, detail: str) -> Decoded:
-    """A payload kept verbatim on ``_raw/<key>`` with why it did not decode."""
-    rec = RawRecord(key=key, error=error, detail=detail[:500], size=len(payload),
-                    payload_base64=base64.b64encode(payload).decode())
+    """A payload kept verbatim on ``_raw/<key>`` with why it did not decode (its first
+    limits.MAX_JSON_BYTES bytes: ``size`` says how long it was)."""
+    rec = RawRecord(key=limits.clip(key, limits.MAX_KEY_CHARS), error=error, detail=limits.clip(detail, 500),
+                    size=len(payload), payload_base64=base64.b64encode(payload[:limits.MAX_JSON_BYTES]).decode())
     return Decoded(RAW_PREFIX + key, RawRecord.__name__, encode_message(rec), recv_ns, 0, None, error, detail)

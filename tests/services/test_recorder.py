@@ -107,9 +107,11 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
     sent_good = n + 100 + 30 + 2 + 1 + 1 + 1
     assert wait_for(lambda: stats.get("received") >= sent_good + 3, 20), stats.counters
     assert rec.alive()  # bad input did not stop it
-    # mocap frames carry seq 0, 3, 6, … (2 missing before each) and results seq 0, 10, 20, … (9 each);
-    # the robot's frames are gap-free
-    assert wait_for(lambda: stats.get("seq_gaps") == 2 * 99 + 9 * 29, 5), stats.counters
+    # mocap frames carry seq 0, 3, 6, … (2 missing before each); the robot's frames are gap-free.
+    # Results carry seq 0, 10, 20, … (the seq of the frame they classify): sparse by design, not losses
+    assert wait_for(lambda: stats.get("seq_gaps") == 2 * 99, 5), stats.counters
+    time.sleep(0.3)
+    assert stats.get("seq_gaps") == 2 * 99, stats.counters
     token.undeclare()
     time.sleep(0.3)
     assert rec.terminate() == 0

@@ -109,9 +109,9 @@ def test_joint_commands_are_the_models_json():
     jsonschema.validate(json.loads(rec.data), json.loads(schema_bytes("JointStateRecord")))
     back = decode_message(JointStateRecord, rec.data)
     assert back.kind == "command" and back.kp == [50.0, 60.0] and back.velocities is None
-    tiny = JointCommand(("a_x",), np.array([5e-324]), stamp=1e20)
+    tiny = JointCommand(("a_x", "b_x"), np.array([5e-324, 1e300]), stamp=2.0**33)
     assert dec._joint("k", tiny, "command", 0).data == JointStateRecord(
-        kind="command", stamp=1e20, seq=0, names=["a_x"], positions=[5e-324]).model_dump_json().encode()
+        kind="command", stamp=2.0**33, seq=0, names=["a_x", "b_x"], positions=[5e-324, 1e300]).model_dump_json().encode()
 
 
 def test_json_messages_are_validated_and_timed_by_their_own_clock():
