@@ -44,7 +44,7 @@ sys.path.insert(0, str(REPO))
 from shared import ares, keys  # noqa: E402
 from shared.bus import client_config, open_router, open_session  # noqa: E402
 from shared.codec import decode_joint_command, decode_joint_state, decode_message, encode_message  # noqa: E402
-from shared.messages import ControllerEvent, PerformRequest  # noqa: E402
+from shared.messages import END_KINDS, ControllerEvent, PerformRequest  # noqa: E402
 from shared.primitive import Primitive  # noqa: E402
 from shared.robot import Robot  # noqa: E402
 from shared.control.client import perform  # noqa: E402
@@ -137,7 +137,7 @@ def main() -> int:
                 failures.append({"id": rid, "reply": None if reply is None else reply.model_dump(exclude_none=True)})
                 continue
             started = probe.wait_event(lambda e: e.kind == "started" and e.id == rid, 5.0)
-            finished = probe.wait_event(lambda e: e.kind in ("finished", "preempted") and e.id == rid, 10.0)
+            finished = probe.wait_event(lambda e: e.kind in END_KINDS and e.id == rid, 10.0)
             if started is None or finished is None or finished.kind != "finished":
                 failures.append({"id": rid, "error": "no started/finished event"})
                 continue

@@ -8,13 +8,20 @@
   the running movement's id or ``guard``) once per tick, i.e. at the simulator's publish rate;
 * publishes ``robot/{robot}/events``: accepted, started, finished, rejected, preempted,
   posture_achieved, posture_lost (ControllerEvent JSON, with ids and sim times);
-* bad requests and frames are reported on ``service/controller/{instance}/errors``.
+* bad requests and frames are reported on ``service/controller/{instance}/errors``; a stamp that
+  does not continue the sim clock is not believed (``clock_jump``) unless frames confirm it;
+* when joint_states stop for ``--tick-timeout-s`` the running movement ends with ``aborted`` and
+  queued requests with ``expired``; requests are then refused (``not_ready``) until ticks resume;
+* with ``--journal FILE`` (``ares up`` gives one) it records what is in flight, so that after a crash
+  its successor ends those movements explicitly (``aborted`` / ``expired``, "controller restarted").
 
 Run: ``ares controller --connect tcp/127.0.0.1:7447 [--robot ares] [--max-queue 8]``
 """
 
 from __future__ import annotations
 
+import json
+import os
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -23,19 +30,22 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from shared import ares, keys
+from shared import ares, keys, limits
 from shared.codec import (JOINT_FRAME_ENCODING, CodecError, JointCommand, LayoutAnnouncer, decode_joint_state,
                           encode_joint_command, encode_message, json_encoding)
 from shared.config import ConfigError, ServiceConfig, load_config
+from shared.control.clock import ClockGuard
 from shared.control.controller import Controller
 from shared.control.feedforward import InverseDynamicsFeedforward
 from shared.control.posture import DefensivePosture, Posture, PostureFileError
 from shared.control.primitive_module import PlanSettings, PrimitiveModule
-from shared.messages import ControllerEvent, PerformReply, PerformRequest
+from shared.messages import END_KINDS, ControllerEvent, PerformReply, PerformRequest
 from shared.primitive import PRIMITIVES_DIR, Primitive, PrimitiveFileError
 from shared.service import Service
 
 DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
+#: Events after which the journal is rewritten (what is in flight changed).
+JOURNALED = ("accepted", "started", *END_KINDS)
 
 
 @dataclass
@@ -65,6 +75,16 @@ class ControllerConfig(ServiceConfig):
         "help": "sample movements this far ahead of the tick's sim time (a cruder lag compensation)"})
     return_speed_rad_s: float = field(default=3.0, metadata={"help": "peak joint speed of the return to the guard"})
     min_return_s: float = field(default=0.4, metadata={"help": "shortest return to the guard"})
+    tick_timeout_s: float = field(default=0.5, metadata={
+        "help": "no joint_states for this long (wall s): abort the movement, expire the queue, refuse requests"})
+    max_wait_s: float = field(default=3.0, metadata={
+        "help": "a request accepted before the first tick expires if no tick comes within this (wall s)"})
+    max_clock_step_s: float = field(default=0.5, metadata={
+        "help": "largest step of the sim clock between two ticks believed without confirmation"})
+    clock_confirm_frames: int = field(default=10, metadata={
+        "help": "frames in a row that must continue a jumped sim clock before it is believed (a reset)"})
+    journal: str | None = field(default=None, metadata={
+        "help": "file recording the movements in flight, so a restarted controller can end them explicitly"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -78,6 +98,10 @@ class ControllerConfig(ServiceConfig):
             raise ConfigError("return_speed_rad_s must be > 0 and min_return_s ≥ 0")
         if not self.primitives:
             raise ConfigError("load at least one primitive")
+        if not (self.tick_timeout_s > 0 and self.max_wait_s > 0 and self.max_clock_step_s > 0):
+            raise ConfigError("tick_timeout_s, max_wait_s and max_clock_step_s must be > 0")
+        if self.clock_confirm_frames < 1:
+            raise ConfigError("clock_confirm_frames must be ≥ 1")
 
 
 def build_controller(cfg: ControllerConfig) -> Controller:
@@ -101,7 +125,9 @@ def build_controller(cfg: ControllerConfig) -> Controller:
     defensive = DefensivePosture(q_guard, guard.tolerance_rad, guard.mask(ares.DOF_NAMES),
                                  max_speed_rad_s=cfg.return_speed_rad_s, min_return_s=cfg.min_return_s)
     return Controller(modules, defensive, ares.DOF_COUNT, posture_name=guard.name, max_queue=cfg.max_queue,
-                      limits=robot.limits, feedforward=InverseDynamicsFeedforward(robot) if cfg.feedforward else None)
+                      limits=robot.limits, feedforward=InverseDynamicsFeedforward(robot) if cfg.feedforward else None,
+                      clock=ClockGuard(cfg.max_clock_step_s, cfg.clock_confirm_frames),
+                      tick_timeout_s=cfg.tick_timeout_s, max_wait_s=cfg.max_wait_s)
 
 
 class ControllerService(Service):
@@ -127,6 +153,7 @@ class ControllerService(Service):
         self._event_pub = self.session.declare_publisher(self.events_key, encoding=json_encoding(ControllerEvent))
         self._sub = self.session.declare_subscriber(self.state_key, self._on_state)
         self._queryable = self.session.declare_queryable(self.perform_key, self._on_perform)
+        self._end_predecessors()
         self.log.info("serving %s with %s; ticking on %s", self.perform_key,
                       ", ".join(sorted(self.controller.director.modules)), self.state_key)
 
@@ -135,9 +162,16 @@ class ControllerService(Service):
         if self.stop_event.is_set():
             return  # stopping: drop any backlog (a fast simulator can queue thousands of frames)
         try:
-            state = decode_joint_state(sample.payload.to_bytes())
+            self._tick(sample)
+        except Exception as exc:  # a bug must cost one frame, never the subscriber
+            self.log.exception("internal error handling a joint_states frame")
+            self.report_error("internal", f"{type(exc).__name__}: {exc}", self.state_key)
+
+    def _tick(self, sample) -> None:
+        try:
+            state = decode_joint_state(sample.payload.to_bytes())  # seq, stamp and names within shared.limits
         except CodecError as exc:
-            self.report_error("decode", str(exc), self.state_key)
+            self.report_error(exc.code, str(exc), self.state_key)
             return
         if state.names == ares.DOF_NAMES:
             self._measured = np.array(state.positions)
@@ -153,6 +187,9 @@ class ControllerService(Service):
             return  # not safe to plan from a partly known posture
         with self._out_lock:
             out = self.controller.tick(float(state.stamp), self._measured)
+            if out.rejected is not None:
+                self.report_error("clock_jump", out.rejected, self.state_key)
+                return
             if out.command is not None:
                 self._send_command(out.command, out.stamp)
             self._send_events(out.events)
@@ -161,6 +198,13 @@ class ControllerService(Service):
     def _on_perform(self, query) -> None:
         if self.stop_event.is_set():
             return
+        try:
+            self._perform(query)
+        except Exception as exc:  # a bug must cost one request (with a reply), never the queryable
+            self.log.exception("internal error handling a perform request")
+            self.report_error("internal", f"{type(exc).__name__}: {exc}", self.perform_key)
+
+    def _perform(self, query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else None
         with self._out_lock:
             out = self.controller.submit(payload)
@@ -189,11 +233,63 @@ class ControllerService(Service):
         for event in events:
             self._event_pub.put(encode_message(event))
             self.counters[f"events.{event.kind}"] += 1
-            if event.kind in ("started", "finished", "preempted"):
+            if event.kind in ("started", *END_KINDS):
                 self.log.info("%s %s %s at sim %.3f s %s", event.kind, event.primitive, event.id, event.sim_time,
                               event.detail)
+        if any(e.kind in JOURNALED for e in events):
+            self._write_journal()
+
+    # --------------------------------------------------------------- journal (supervised restarts)
+    def _write_journal(self) -> None:
+        """What is in flight, atomically (write + rename), so a successor can end it if we die."""
+        if not self.cfg.journal:
+            return
+        path = Path(self.cfg.journal)
+        entry = {"instance": self.instance, "pid": os.getpid(), **self.controller.journal()}
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(entry))
+            os.replace(tmp, path)
+        except OSError as exc:
+            self.report_error("journal", f"cannot write {path}: {exc}", "")
+
+    def _end_predecessors(self) -> None:
+        """End, with explicit events, what a previous controller (crashed, restarted) left in flight."""
+        if not self.cfg.journal:
+            return
+        path = Path(self.cfg.journal)
+        try:
+            entry = json.loads(path.read_text())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            self.log.warning("journal %s unreadable (%s): ignored", path, exc)
+            entry = {}
+        events = []
+        try:
+            t = limits.check_time(entry.get("sim_time") or 0.0, "journal sim_time")
+            who = f"controller restarted: pid {int(entry.get('pid', 0))} stopped"
+            active = entry.get("active")
+            if active:
+                events.append(ControllerEvent(kind="aborted", id=str(active["id"]), primitive=str(active["primitive"]),
+                                              sim_time=t, start_time=limits.check_time(active["start_time"]),
+                                              duration_s=limits.check_time(active["duration_s"]),
+                                              detail=f"{who} during the movement; it cannot be finished"))
+            for q in entry.get("queued", []):
+                events.append(ControllerEvent(kind="expired", id=str(q["id"]), primitive=str(q["primitive"]),
+                                              sim_time=t, detail=f"{who} before it started; send it again"))
+        except (KeyError, TypeError, ValueError) as exc:
+            self.log.warning("journal %s malformed (%s): ignored", path, exc)
+            events = []
+        with self._out_lock:
+            self._send_events(events)
+        self._write_journal()
 
     def step(self) -> float:
+        events = self.controller.watchdog()
+        if events:
+            with self._out_lock:
+                self._send_events(events)
         self.gauges.update(queue=float(self.controller.queue_length),
                            posture_error_rad=float(min(self.controller.defensive.last_error_rad, 1e9)),
                            sim_time=float(self.controller.last_stamp or 0.0))
@@ -206,6 +302,7 @@ class ControllerService(Service):
             self._sub.undeclare()
         with self._out_lock:
             self._send_events(self.controller.stop())
+        self._write_journal()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -50,7 +50,7 @@ from shared import keys
 from shared.bus import BusError
 from shared.codec import CodecError, decode_joint_state, decode_message
 from shared.config import DEFAULT_ENDPOINT, ConfigError, load_config
-from shared.messages import ControllerEvent, PerformRequest, RecognitionResult, ServiceStats
+from shared.messages import END_KINDS, ControllerEvent, PerformRequest, RecognitionResult, ServiceStats
 from shared.mocap import mocap_dir
 from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.service import setup_logging
@@ -116,7 +116,7 @@ class Observations:
             return found()
 
     def wait_end(self, request_id: str, timeout: float) -> ControllerEvent | None:
-        return self.wait_event(lambda e: e.id == request_id and e.kind in ("finished", "preempted"), timeout)
+        return self.wait_event(lambda e: e.id == request_id and e.kind in END_KINDS, timeout)
 
     def decisions(self, source: str, stream: str, primitive: str, windows: list[tuple[float, float]]) -> list[bool]:
         """Decisions on the frames whose stamp lies in any of the [start, end) windows."""

@@ -1,7 +1,8 @@
 """``ares perform``: send one perform request to the controller, print the reply and, with
-``--wait``, the event that ends the movement (finished or preempted). Output is one JSON object
-per line on stdout. Exit code 0 accepted (and finished with ``--wait``), 1 rejected or preempted,
-2 no reply / timeout (with one plain line on stderr saying what was reached and what to start).
+``--wait``, the event that ends the movement (finished, preempted, aborted or expired). Output is
+one JSON object per line on stdout. Exit code 0 accepted (and finished with ``--wait``), 1 rejected,
+preempted, aborted or expired, 2 no reply / timeout (with one plain line on stderr saying what was
+reached and what to start, or that the controller left the bus while the movement ran).
 
 Run: ``ares perform jab --target 0.56 0.15 1.47 --duration 0.4 --wait``
 """
@@ -11,6 +12,9 @@ from __future__ import annotations
 import json
 import sys
 import threading
+import time
+
+import zenoh
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -19,7 +23,7 @@ from shared.bus import BusError, isolation, open_session, reached
 from shared.codec import CodecError, decode_message
 from shared.config import BusConfig, ConfigError, load_config
 from shared.control.client import perform
-from shared.messages import ControllerEvent, PerformRequest
+from shared.messages import END_KINDS, ControllerEvent, PerformRequest
 
 
 @dataclass
@@ -92,12 +96,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 event = decode_message(ControllerEvent, sample.payload.to_bytes())
             except CodecError:
                 return
-            if event.kind in ("finished", "preempted"):
+            if event.kind in END_KINDS:
                 with arrived:
                     ended[event.id] = event
                     arrived.notify_all()
 
+        left: list[str] = []  # controllers whose liveliness token went away while we waited
+
+        def on_token(sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                left.append(f"{sample.key_expr} left the bus at {time.strftime('%H:%M:%S')}")
+
         sub = session.declare_subscriber(keys.events(cfg.robot), on_event) if cfg.wait else None
+        tokens = session.liveliness().declare_subscriber("service/controller/*", on_token) if cfg.wait else None
         reply = perform(session, cfg.robot, request_of(cfg), cfg.timeout_s)
         if reply is None:
             return _timed_out(session, cfg, f"no reply on {keys.perform(cfg.robot)} within {cfg.timeout_s:g} s",
@@ -109,12 +120,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         with arrived:
             if not arrived.wait_for(lambda: reply.id in ended, cfg.timeout_s):
-                return _timed_out(session, cfg, f"{reply.id} did not finish within {cfg.timeout_s:g} s",
-                                  f"no end event on {keys.events(cfg.robot)}: is the simulator running?")
+                why = (f"no end event on {keys.events(cfg.robot)}: " +
+                       (f"{'; '.join(left)} and no successor ended {reply.id}" if left else "is the simulator running?"))
+                return _timed_out(session, cfg, f"{reply.id} did not finish within {cfg.timeout_s:g} s", why)
             event = ended[reply.id]
         print(event.model_dump_json(exclude_none=True))
         if sub is not None:
             sub.undeclare()
+            tokens.undeclare()
         return 0 if event.kind == "finished" else 1
     finally:
         session.close()

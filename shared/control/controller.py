@@ -7,6 +7,13 @@ request; if the robot is idle in the guard the movement starts at once (at the l
 and the first command is returned with the reply, so it can go out without waiting for a tick.
 Thread-safe: the query and the subscriber callbacks may call in from different threads.
 
+Time is checked, not trusted: a stamp that does not continue the sim clock is rejected unless a
+run of frames confirms it (:class:`~shared.control.clock.ClockGuard`). When the ticks stop for
+``tick_timeout_s`` of wall time (the simulator died or is cut off), :meth:`Controller.watchdog`
+ends the running movement with an ``aborted`` event and every queued request with ``expired``,
+and new requests are refused (``not_ready``) until ticks come back: nothing runs late after an
+outage. Requests that arrive before the first tick wait at most ``max_wait_s``.
+
 Usage::
 
     ctl = Controller(modules, DefensivePosture(guard, 0.05, mask), n_dofs=132)
@@ -17,12 +24,14 @@ Usage::
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from shared.control.arbitration import MotorController
+from shared.control.clock import ClockGuard
 from shared.control.director import Director, Pending
 from shared.control.playback import Movement
 from shared.control.posture import DefensivePosture
@@ -31,7 +40,8 @@ from shared.messages import ControllerEvent, PerformReply
 
 DEFENSIVE_PRIORITY = 0
 FEEDFORWARD_STEP_S = 0.002
-CLOCK_BACK_TOLERANCE_S = 1e-6
+TICK_TIMEOUT_S = 0.5  # no joint_states for this long (wall time): the sim clock has stopped
+MAX_WAIT_S = 3.0  # a request accepted before the first tick expires if none comes within this
 
 
 @dataclass
@@ -39,6 +49,7 @@ class TickOutput:
     command: np.ndarray | None
     events: list[ControllerEvent] = field(default_factory=list)
     stamp: float = 0.0
+    rejected: str | None = None  # why the frame's stamp was not believed (nothing was done)
 
 
 @dataclass
@@ -52,11 +63,19 @@ class SubmitOutput:
 class Controller:
     def __init__(self, modules: Mapping[str, PrimitiveModule], defensive: DefensivePosture, n_dofs: int, *,
                  posture_name: str = "guard", max_queue: int = 8, limits: np.ndarray | None = None,
-                 feedforward: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
+                 feedforward: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+                 clock: ClockGuard | None = None, tick_timeout_s: float = TICK_TIMEOUT_S,
+                 max_wait_s: float = MAX_WAIT_S) -> None:
         """``limits`` (n, 2): every command is clipped into them. ``feedforward(q, q̇, q̈) -> u``
         (e.g. :class:`~shared.control.feedforward.InverseDynamicsFeedforward`) turns the planned
-        motion into servo targets that track it (see :meth:`_feedforward`)."""
+        motion into servo targets that track it (see :meth:`_feedforward`). ``clock`` decides which
+        stamps are believed; ``tick_timeout_s`` and ``max_wait_s`` (wall s) see the module docstring."""
         self.director = Director(modules, max_queue=max_queue)
+        self.clock = clock or ClockGuard()
+        self.tick_timeout_s = tick_timeout_s
+        self.max_wait_s = max_wait_s
+        self.last_tick_wall: float | None = None  # monotonic time of the last believed tick
+        self.outage = False  # ticks had come and then stopped for tick_timeout_s
         self.defensive = defensive
         self.posture_name = posture_name
         self.motor = MotorController(n_dofs)
@@ -71,14 +90,23 @@ class Controller:
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ requests
-    def submit(self, payload: bytes | str | None) -> SubmitOutput:
+    def submit(self, payload: bytes | str | None, now: float | None = None) -> SubmitOutput:
+        """Handle one perform request (``now``: monotonic wall time, for the outage rules)."""
+        now = time.monotonic() if now is None else now
         with self._lock:
-            reply, pending = self.director.submit(payload, self.last_stamp,
-                                                  self.active.id if self.active else None)
+            self._watch(now)
+            not_ready = None
+            if self.outage:
+                not_ready = (f"no joint_states for {now - self.last_tick_wall:.1f} s (the simulator is stopped or "
+                             "unreachable): nothing can run until its clock comes back")
+            reply, pending = self.director.submit(payload, self.last_stamp, self.active.id if self.active else None,
+                                                  not_ready=not_ready)
             if pending is None:
                 event = ControllerEvent(kind="rejected", id=reply.id, primitive=reply.primitive,
                                         sim_time=self.last_stamp or 0.0, code=reply.code, detail=reply.reason or "")
                 return SubmitOutput(reply, [event])
+            if self.last_tick_wall is None:  # no clock yet: it must come soon, or the request expires
+                pending.deadline = now + self.max_wait_s
             events = [self._event("accepted", pending)]
             out = SubmitOutput(reply, events)
             if self.active is None and self.last_stamp is not None:
@@ -90,17 +118,30 @@ class Controller:
             return out
 
     # ------------------------------------------------------------------ control tick
-    def tick(self, stamp: float, measured: np.ndarray) -> TickOutput:
+    def tick(self, stamp: float, measured: np.ndarray, now: float | None = None) -> TickOutput:
+        """One control tick at sim time ``stamp`` (``now``: monotonic wall time of its arrival)."""
         measured = np.asarray(measured, dtype=np.float64)
         if measured.shape != (self.n_dofs,):
             raise ValueError(f"measured state has shape {measured.shape}, expected ({self.n_dofs},)")
+        now = time.monotonic() if now is None else now
         with self._lock:
-            events: list[ControllerEvent] = []
-            if self.last_stamp is not None and stamp < self.last_stamp - CLOCK_BACK_TOLERANCE_S:
-                # The simulator was reset: whatever was playing no longer matches the robot.
+            events: list[ControllerEvent] = self._watch(now)  # an outage this frame ends, if unnoticed
+            if self.outage:  # the clock is back after an outage: start over from wherever the robot is
+                self.clock.restart()
+                self.last_stamp, self.motor.last, self.outage = None, None, False
+            verdict = self.clock.check(float(stamp))
+            if verdict == "rejected":
+                return TickOutput(None, [], float(stamp), rejected=self.clock.reason)
+            if self.last_tick_wall is None:  # the clock runs: what waited for it waits its turn now
+                for p in self.director.queue:
+                    p.deadline = None
+            self.last_tick_wall = now
+            if verdict == "reset" and self.last_stamp is not None:
+                # The simulator was reset (or its clock jumped): what was playing no longer matches the robot.
                 if self.active is not None:
+                    how = "went back" if stamp < self.last_stamp else "jumped ahead"
                     events.append(self._movement_event("preempted", self.active, stamp,
-                                                       detail=f"sim clock went back from {self.last_stamp:.4f} s"))
+                                                       detail=f"sim clock {how} from {self.last_stamp:.4f} s"))
                     self.active = None
                 self.motor.last = None
                 self.defensive.engage(stamp, measured)
@@ -132,6 +173,44 @@ class Controller:
                     events.append(started)
             command = self._merge(stamp, finishing)
             return TickOutput(command, events, float(stamp))
+
+    def watchdog(self, now: float | None = None) -> list[ControllerEvent]:
+        """Call a few times a second: the events of an outage beginning (ticks stopped for
+        ``tick_timeout_s``) and of requests that waited too long for the first tick."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            return self._watch(now)
+
+    def _watch(self, now: float) -> list[ControllerEvent]:
+        events = self._expire_waiting(now)
+        if self.outage or self.last_tick_wall is None or now - self.last_tick_wall < self.tick_timeout_s:
+            return events
+        self.outage = True
+        silent = now - self.last_tick_wall
+        t = self.last_stamp or 0.0
+        if self.active is not None:
+            events.append(self._movement_event(
+                "aborted", self.active, t, detail=f"no joint_states for {silent:.2f} s (simulator stopped or "
+                f"unreachable): the movement cannot be finished; {self.active.end_time - t:.3f} s of it were left"))
+            self.active = None
+        for p in self.director.drain():
+            events.append(self._event("expired", p, t, detail=f"no joint_states for {silent:.2f} s: the request "
+                                      "would run late, so it is dropped; send it again when the robot is back"))
+        return events
+
+    def _expire_waiting(self, now: float) -> list[ControllerEvent]:
+        return [self._event("expired", p, detail=f"no joint_states within {self.max_wait_s:g} s of the request: "
+                            "the robot's clock has not started; send it again when it runs")
+                for p in self.director.expire(now)]
+
+    def journal(self) -> dict:
+        """What is in flight, for a successor to end explicitly if this process dies (see the service)."""
+        with self._lock:
+            active = None if self.active is None else {"id": self.active.id, "primitive": self.active.primitive,
+                                                        "start_time": self.active.start_time,
+                                                        "duration_s": self.active.duration_s}
+            queued = [{"id": p.id, "primitive": p.module.name} for p in self.director.queue]
+            return {"active": active, "queued": queued, "sim_time": self.last_stamp}
 
     def stop(self) -> list[ControllerEvent]:
         """Controller shutting down: the active movement and queued requests are preempted."""

@@ -17,6 +17,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from shared import limits
 from shared.codec import CodecError, decode_message
 from shared.control.primitive_module import Plan, PrimitiveModule, Rejection
 from shared.messages import PerformReply, PerformRequest
@@ -30,6 +31,7 @@ class Pending:
     request: PerformRequest
     plan: Plan
     module: PrimitiveModule
+    deadline: float | None = None  # monotonic wall time after which it expires unstarted (None: never)
 
 
 class Director:
@@ -46,8 +48,9 @@ class Director:
         return f"{self._prefix}-{next(self._ids)}"
 
     def submit(self, payload: bytes | str | None, sim_time: float | None = None,
-               active_id: str | None = None) -> tuple[PerformReply, Pending | None]:
-        """Validate, plan and queue one request; never raises for bad input."""
+               active_id: str | None = None, not_ready: str | None = None) -> tuple[PerformReply, Pending | None]:
+        """Validate, plan and queue one request; never raises for bad input. ``not_ready``: the
+        reason every valid request is refused now (code ``not_ready``)."""
         guess_id, guess_primitive = _peek(payload)
         try:
             if payload is None or len(payload) == 0:
@@ -63,6 +66,8 @@ class Director:
                                 f"known: {', '.join(sorted(self.modules))}")
             if request.id is not None and (request.id == active_id or any(p.id == request.id for p in self.queue)):
                 raise Rejection("malformed", f"id {request.id!r} is already queued or running")
+            if not_ready is not None:
+                raise Rejection("not_ready", not_ready)
             plan = module.plan(request)
             if len(self.queue) >= self.max_queue:
                 raise Rejection("queue_full", f"{len(self.queue)} requests are already queued (max {self.max_queue})")
@@ -86,6 +91,13 @@ class Director:
             return self.queue.popleft()
         return None
 
+    def expire(self, now: float) -> list[Pending]:
+        """Remove and return the queued requests whose deadline has passed."""
+        gone = [p for p in self.queue if p.deadline is not None and now > p.deadline]
+        for p in gone:
+            self.queue.remove(p)
+        return gone
+
     def drain(self) -> list[Pending]:
         out = list(self.queue)
         self.queue.clear()
@@ -93,12 +105,18 @@ class Director:
 
 
 def _peek(payload: bytes | str | None) -> tuple[str, str]:
-    """Best-effort id and primitive of a request that may not validate (for the rejection reply)."""
+    """Best-effort id and primitive of a request that may not validate (for the rejection reply):
+    only from a payload within shared.limits, and only values within them, so nothing oversized or
+    deeply nested is parsed here or echoed back."""
     try:
-        data = json.loads(payload) if payload else None
-    except (ValueError, TypeError):
+        if not payload:
+            return "", ""
+        limits.check_json(payload)
+        data = json.loads(payload)
+    except (ValueError, TypeError, RecursionError):
         return "", ""
     if not isinstance(data, dict):
         return "", ""
     rid, prim = data.get("id"), data.get("primitive")
-    return (rid if isinstance(rid, str) and len(rid) <= 128 else ""), (prim if isinstance(prim, str) and len(prim) <= 128 else "")
+    return ((rid if isinstance(rid, str) and len(rid) <= limits.MAX_ID_CHARS else ""),
+            (prim if isinstance(prim, str) and len(prim) <= limits.MAX_NAME_CHARS else ""))

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared import limits
 from shared.control.ik import Kinematics, Task, solve_ik
 from shared.control.playback import Movement
 from shared.interpolation import InterpolationError
@@ -33,6 +34,7 @@ class Rejection(Exception):
     """A perform request the controller will not run; ``code`` is a shared.messages.RejectCode."""
 
     def __init__(self, code: RejectCode, reason: str) -> None:
+        reason = limits.clip(reason)  # it goes into the reply, the event, the report and the log
         super().__init__(f"{code}: {reason}")
         self.code: RejectCode = code
         self.reason = reason

@@ -426,15 +426,69 @@ def test_rest_s_holds_the_guard_before_starting(robot, guard, primitives):
     assert next(e.sim_time for e in events if e.kind == "started") == first
 
 
-def test_clock_reset_preempts(robot, guard, primitives):
+def test_clock_reset_preempts_once_frames_confirm_it(robot, guard, primitives):
+    """A simulator reset (its clock back to 0) preempts the movement, once a run of frames says so."""
     ctl = make_controller(robot, guard, primitives)
     q, _ = run_sim(ctl, 2.0)
     out = ctl.submit(b'{"primitive": "shield", "id": "s"}')
     assert [e.kind for e in out.events] == ["accepted", "started"] and out.command is not None
     ctl.tick(2.01, q)
-    back = ctl.tick(0.0, q)
-    assert [(e.kind, e.id) for e in back.events] == [("preempted", "s")]
+    outs = [ctl.tick(round(0.01 * k, 6), q) for k in range(ctl.clock.confirm)]
+    assert all(o.rejected and o.command is None and not o.events for o in outs[:-1])
+    back = outs[-1]
+    assert back.rejected is None and [(e.kind, e.id) for e in back.events] == [("preempted", "s")]
     assert "went back" in back.events[0].detail and ctl.active is None
+
+
+def test_one_stray_stamp_neither_preempts_nor_ends_a_movement(robot, guard, primitives):
+    """Finding 3: an old stamp preempted a running jab; a future stamp ended a 3 s jab after 0.51 s."""
+    ctl = make_controller(robot, guard, primitives)
+    q, _ = run_sim(ctl, 2.0)
+    out = ctl.submit(b'{"primitive": "jab", "id": "long", "duration_s": 3.0}')
+    assert [e.kind for e in out.events] == ["accepted", "started"]
+    t, events = 2.0, []
+    for k in range(1, 301):
+        t = round(2.0 + 0.01 * k, 6)
+        if k in (50, 51, 150):
+            stray = ctl.tick(t + 100.0 if k != 150 else 0.25, q)  # far future twice, then long past
+            assert stray.rejected and stray.command is None and not stray.events, stray
+        out = ctl.tick(t, q)
+        assert out.rejected is None
+        events += out.events
+    ends = [e for e in events if e.kind in ("finished", "preempted", "aborted")]
+    assert [(e.kind, e.id) for e in ends] == [("finished", "long")]
+    assert abs(ends[0].sim_time - ends[0].start_time - 3.0) <= 0.01 + 1e-9
+
+
+def test_an_outage_aborts_the_movement_and_expires_the_queue(robot, guard, primitives):
+    """Finding 4: with the simulator dead, the movement never ended and requests ran 6-10 s late."""
+    ctl = make_controller(robot, guard, primitives)
+    now = 100.0
+    q = np.zeros(ares.DOF_COUNT)
+    for k in range(200):  # 2 s of sim time at 100 Hz, arriving in real time
+        out = ctl.tick(round(0.01 * k, 6), q, now=now + 0.01 * k)
+        q = out.command if out.command is not None else q
+    now += 2.0
+    assert ctl.submit(b'{"primitive": "shield", "id": "s"}', now=now).reply.accepted
+    assert ctl.submit(b'{"primitive": "jab", "id": "j"}', now=now).reply.accepted and ctl.queue_length == 1
+    assert ctl.watchdog(now + 0.2) == []  # a short silence is not an outage
+    events = ctl.watchdog(now + ctl.tick_timeout_s + 0.01)
+    assert [(e.kind, e.id) for e in events] == [("aborted", "s"), ("expired", "j")]
+    assert "no joint_states" in events[0].detail and ctl.active is None and ctl.queue_length == 0
+    late = ctl.submit(b'{"primitive": "jab", "id": "late"}', now=now + 1.0)
+    assert not late.reply.accepted and late.reply.code == "not_ready" and "no joint_states" in late.reply.reason
+    # the simulator is back (its clock restarted): the controller starts over and takes requests again
+    back = ctl.tick(0.0, q, now=now + 5.0)
+    assert back.rejected is None and not ctl.outage
+    assert ctl.submit(b'{"primitive": "jab", "id": "again"}', now=now + 5.0).reply.accepted
+
+
+def test_requests_before_the_first_tick_expire_if_no_clock_comes(robot, guard, primitives):
+    ctl = make_controller(robot, guard, primitives)
+    assert ctl.submit(b'{"primitive": "jab", "id": "early"}', now=10.0).reply.accepted
+    assert ctl.watchdog(10.0 + ctl.max_wait_s - 0.1) == []
+    events = ctl.watchdog(10.0 + ctl.max_wait_s + 0.1)
+    assert [(e.kind, e.id) for e in events] == [("expired", "early")] and ctl.queue_length == 0
 
 
 def test_inverse_dynamics_feedforward(robot, guard):
