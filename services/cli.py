@@ -30,6 +30,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "imitate": ("services.imitator.main:main", "perform back the movements seen on a stream (--stream SOURCE/STREAM)"),
     "warm": ("services.warm:main", "compile the numba kernels and build the recognition tables ahead of the first start"),
     "screenshot": ("services.screenshot:main", "save a picture of a Rerun recording (headless viewer)"),
+    "credentials": ("services.credentials.main:main", "make the Zenoh users and passwords of a deployment (docs/security.md)"),
+    "up": ("services.up.main:up", "start the stack and restart any service that dies (foreground; --detach)"),
+    "down": ("services.up.main:down", "stop the stack `ares up` started"),
+    "status": ("services.up.main:status", "list the services `ares up` runs: pid, alive, restarts (--json)"),
 }
 
 

@@ -35,8 +35,9 @@ import uuid
 import psutil
 import zenoh
 
-from shared import keys
+from shared import keys, limits
 from shared.config import NO_PEER_WARNING_S, BusConfig
+from shared.credentials import program_credentials
 
 log = logging.getLogger(__name__)
 _logging_initialised = False
@@ -46,20 +47,38 @@ class BusError(RuntimeError):
     """The bus does not carry data between the programs of this system (the message says why)."""
 
 
-def zenoh_config(bus: BusConfig) -> zenoh.Config:
+def zenoh_config(bus: BusConfig, *, dictionary_file: str | None = None) -> zenoh.Config:
+    """The Zenoh config of ``bus``: its file, then the flags; this program's credentials (from a
+    file or the environment, shared.credentials); and, for a router, ``dictionary_file``: the
+    users it authenticates."""
     conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
     conf.insert_json5("mode", json.dumps(bus.mode))
     if bus.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
     # --listen wins over the file; our loopback default does not, so a deployment's file can say
     # where its router listens (e.g. TLS endpoints) without repeating it on the command line.
-    if bus.listen is not None or not _sets_listen(conf):
+    if bus.listen is not None or not _sets(conf, "listen/endpoints"):
         conf.insert_json5("listen/endpoints", json.dumps(bus.listen_endpoints()))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus.multicast_scouting)))
     # Every sample carries its publisher's time (a hybrid logical clock): the recorder's log time,
     # right even for samples it takes from a backlog (docs/recorder.md).
     conf.insert_json5("timestamping/enabled", "true")
+    # Zenoh reassembles messages up to 1 GiB by default; nothing here is larger than a few MB, so a
+    # bigger one is dropped by the transport before any service copies it (the link stays up).
+    if not _sets(conf, "transport/link/rx/max_message_size"):
+        conf.insert_json5("transport/link/rx/max_message_size", json.dumps(limits.MAX_MESSAGE_BYTES))
+    user, password = program_credentials(bus.credentials)
+    if user is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    if dictionary_file is not None:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary_file)))
     return conf
+
+
+def _sets(conf: zenoh.Config, key: str) -> bool:
+    """Whether a config file changed ``key`` from Zenoh's default."""
+    return conf.get_json(key) != zenoh.Config().get_json(key)
 
 
 def sample_time_ns(sample: zenoh.Sample, fallback_ns: int) -> int:
@@ -69,16 +88,12 @@ def sample_time_ns(sample: zenoh.Sample, fallback_ns: int) -> int:
     return fallback_ns if stamp is None else stamp.get_time_as_ntp64().as_nanos()
 
 
-def _sets_listen(conf: zenoh.Config) -> bool:
-    return conf.get_json("listen/endpoints") != zenoh.Config().get_json("listen/endpoints")
-
-
-def open_session(bus: BusConfig) -> zenoh.Session:
+def open_session(bus: BusConfig, *, dictionary_file: str | None = None) -> zenoh.Session:
     global _logging_initialised
     if not _logging_initialised:
         zenoh.init_log_from_env_or("error")
         _logging_initialised = True
-    conf = zenoh_config(bus)
+    conf = zenoh_config(bus, dictionary_file=dictionary_file)
     if (warning := loopback_peer_to_remote(bus)) is not None:
         log.warning(warning)
     log.debug("opening Zenoh session mode=%s connect=%s listen=%s", bus.mode, bus.connect,
@@ -88,8 +103,16 @@ def open_session(bus: BusConfig) -> zenoh.Session:
     except zenoh.ZError as exc:
         # A client (unlike a peer) cannot open without a router: say so as a BusError, not a traceback.
         if bus.mode == "client" and "Unable to connect" in str(exc):
-            raise BusError(f"{unreachable_hint(bus)} (a client needs its router up to open a session)") from None
+            raise BusError(f"{unreachable_hint(bus)} (a client needs its router up to open a session; "
+                           f"{_auth_hint(bus)})") from None
         raise
+
+
+def _auth_hint(bus: BusConfig) -> str:
+    user, _ = program_credentials(bus.credentials)
+    if user is None:
+        return "a router that requires authentication refuses a client without credentials: --credentials FILE"
+    return f"or the router refused user {user!r}: check its password and the router's user dictionary"
 
 
 def open_router(*listen: str) -> zenoh.Session:

@@ -81,6 +81,9 @@ class BusConfig:
     zenoh_config: str | None = field(default=None, metadata=_help(
         "Zenoh JSON5 config file (the flags above override it)", metavar="FILE.json5"))
     multicast_scouting: bool = field(default=False, metadata=_help("find peers by UDP multicast (off: only the endpoints named)"))
+    credentials: str | None = field(default=None, metadata=_help(
+        "file holding this program's Zenoh credentials, one line user:password (or set ARES_USER and "
+        "ARES_PASSWORD); never pass a password as a flag (docs/security.md)", metavar="FILE"))
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -88,6 +91,12 @@ class BusConfig:
         for ep in [*self.connect, *(self.listen or [])]:
             if "/" not in ep:
                 raise ConfigError(f"endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+        from shared.credentials import CredentialsError, program_credentials
+
+        try:  # fail here, with the file named, rather than when the session opens
+            program_credentials(self.credentials)
+        except CredentialsError as exc:
+            raise ConfigError(str(exc)) from None
 
     def listen_endpoints(self) -> list[str]:
         """Where this program listens: ``--listen`` if given, else :data:`DEFAULT_LISTEN` for its mode."""

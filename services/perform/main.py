@@ -23,6 +23,7 @@ from shared.bus import BusError, isolation, open_session, reached
 from shared.codec import CodecError, decode_message
 from shared.config import BusConfig, ConfigError, load_config
 from shared.control.client import perform
+from shared.credentials import program_credentials
 from shared.messages import END_KINDS, ControllerEvent, PerformRequest
 
 
@@ -111,8 +112,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         tokens = session.liveliness().declare_subscriber("service/controller/*", on_token) if cfg.wait else None
         reply = perform(session, cfg.robot, request_of(cfg), cfg.timeout_s)
         if reply is None:
+            user, _ = program_credentials(cfg.credentials)
+            denied = f", or the router's access control does not let user {user!r} query it" if user else ""
             return _timed_out(session, cfg, f"no reply on {keys.perform(cfg.robot)} within {cfg.timeout_s:g} s",
-                              "no controller answered: start `ares controller` (or `ares demo`)")
+                              f"no controller answered: start `ares controller` (or `ares demo`){denied}")
         print(reply.model_dump_json(exclude_none=True), flush=True)
         if not reply.accepted:
             return 1

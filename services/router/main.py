@@ -2,7 +2,9 @@
 ``eclipse/zenoh`` binary (the demo and tests use it; compose uses the official image).
 
 Run: ``ares router`` (listens on ``tcp/127.0.0.1:7447``) · for services on other hosts:
-``ares router --listen tcp/0.0.0.0:7447`` and connect them in client mode (docs/bus.md).
+``ares router --listen tcp/0.0.0.0:7447`` and connect them in client mode (docs/bus.md) · a
+deployment with users, passwords and an access-control list (docs/security.md):
+``ares router --zenoh-config deploy/zenoh-router.json5 --users deploy/secrets/users.txt``.
 """
 
 from __future__ import annotations
@@ -10,12 +12,16 @@ from __future__ import annotations
 import json
 import logging
 import signal
+import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import zenoh
+
 from shared.bus import open_session, zenoh_config
-from shared.config import DEFAULT_ENDPOINT, BusConfig, endpoint, load_config
+from shared.config import DEFAULT_ENDPOINT, BusConfig, ConfigError, endpoint, load_config
+from shared.credentials import CredentialsError, read_dictionary
 from shared.service import setup_logging
 
 log = logging.getLogger("ares.router")
@@ -44,6 +50,18 @@ class RouterConfig(BusConfig):
                 "if it sets them)", "metavar": "EP", "parse": endpoint})
     log_level: str = field(default="INFO", metadata={"help": "logging level: DEBUG, INFO, WARNING or ERROR",
                                                      "metavar": "LEVEL"})
+    users: str | None = field(default=None, metadata={
+        "help": "file of the users this router authenticates, one user:password a line (overrides the "
+                "--zenoh-config file's transport/auth/usrpwd/dictionary_file; make one with `ares credentials`)",
+        "metavar": "FILE"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.users is not None:
+            try:
+                read_dictionary(self.users)
+            except CredentialsError as exc:
+                raise ConfigError(str(exc)) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -52,9 +70,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = open_session(cfg)
-    listening = json.loads(zenoh_config(cfg).get_json("listen/endpoints"))
-    log.info("router %s listening on %s", session.info.zid(), ", ".join(listening))
+    try:
+        session = open_session(cfg, dictionary_file=cfg.users)
+    except zenoh.ZError as exc:  # e.g. a config file naming a dictionary that is not there, a port in use
+        print(f"ares router: cannot start: {exc}", file=sys.stderr)
+        return 2
+    conf = zenoh_config(cfg, dictionary_file=cfg.users)
+    listening = json.loads(conf.get_json("listen/endpoints"))
+    dictionary = json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file"))
+    acl = json.loads(conf.get_json("access_control/enabled"))
+    log.info("router %s listening on %s; authentication %s; access control %s", session.info.zid(),
+             ", ".join(listening), f"on (users from {dictionary})" if dictionary else "off (anyone who reaches it joins)",
+             "on" if acl else "off")
     try:
         stop.wait()
     finally:

@@ -1,0 +1,1 @@
+"""``ares credentials``: make the Zenoh users and passwords of a deployment."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.credentials.main import main
+
+sys.exit(main())
