@@ -174,22 +174,24 @@ class ControllerService(Service):
             self.report_error(exc.code, str(exc), self.state_key)
             return
         if state.names == ares.DOF_NAMES:
-            self._measured = np.array(state.positions)
-            self._have_full_state = True
+            measured, full = np.array(state.positions), True
         else:  # a subset: merge by name, unknown names are an error
             index = {n: i for i, n in enumerate(ares.DOF_NAMES)}
             unknown = [n for n in state.names if n not in index]
             if unknown:
                 self.report_error("unknown_joint", f"joint_states names unknown DOFs {unknown[:5]}", self.state_key)
                 return
-            self._measured[[index[n] for n in state.names]] = state.positions
-        if not self._have_full_state:
+            measured, full = self._measured.copy(), self._have_full_state
+            measured[[index[n] for n in state.names]] = state.positions
+        if not full:
+            self._measured = measured
             return  # not safe to plan from a partly known posture
         with self._out_lock:
-            out = self.controller.tick(float(state.stamp), self._measured)
-            if out.rejected is not None:
+            out = self.controller.tick(float(state.stamp), measured)
+            if out.rejected is not None:  # nothing of this frame is kept, its positions neither
                 self.report_error("clock_jump", out.rejected, self.state_key)
                 return
+            self._measured, self._have_full_state = measured, True
             if out.command is not None:
                 self._send_command(out.command, out.stamp)
             self._send_events(out.events)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ipaddress
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import zenoh
@@ -113,5 +114,13 @@ def is_loopback_address(address: str) -> bool:
 
 
 def expand(path: str, started: float) -> str:
-    """Fill ``{time}`` with the UTC start time, e.g. ``20261214T190102Z``."""
-    return path.replace("{time}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(started)))
+    """Fill ``{time}`` with the UTC start time, e.g. ``20261214T190102Z``; a file that exists already
+    (a recorder restarted within the second, or a fixed name) is never overwritten: ``-r1``, ``-r2``, …
+    go before the suffix."""
+    out = Path(path.replace("{time}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(started))))
+    n = 0
+    candidate = out
+    while candidate.exists():
+        n += 1
+        candidate = out.with_name(f"{out.stem}-r{n}{out.suffix}")
+    return str(candidate)

@@ -7,6 +7,7 @@ controller process serve the whole module; the last test stops the controller wi
 from __future__ import annotations
 
 import json
+import struct
 import subprocess
 import sys
 import threading
@@ -15,9 +16,9 @@ import time
 import numpy as np
 import pytest
 
-from shared import keys
+from shared import ares, keys
 from shared.bus import client_config, open_router, open_session
-from shared.codec import decode_joint_state, decode_message, encode_message
+from shared.codec import CodecError, JointState, decode_joint_state, decode_message, encode_joint_state, encode_message
 from shared.messages import ControllerEvent, ErrorReport, PerformRequest
 from shared.robot import Robot
 from shared.control.client import perform
@@ -53,7 +54,10 @@ class Stack:
             self.errors.append(decode_message(ErrorReport, sample.payload.to_bytes()))
 
     def _on_state(self, sample) -> None:
-        s = decode_joint_state(sample.payload.to_bytes())
+        try:
+            s = decode_joint_state(sample.payload.to_bytes())
+        except CodecError:  # the hostile frames one test sends
+            return
         with self.lock:
             self.states[round(s.stamp / TICK_S)] = np.array(s.positions)
 
@@ -173,6 +177,75 @@ def test_perform_cli_prints_reply_and_finished_event(stack):
     rejected = subprocess.run([sys.executable, "-m", "services.perform", "jab", "--params", "9", "9", "9",
                                "--connect", stack.endpoint], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert rejected.returncode == 1 and json.loads(rejected.stdout)["code"] == "out_of_range"
+
+
+def state_frame(stamp: float, seq: int = 0) -> bytes:
+    """A joint_states frame of the Ares layout at the guard-ish zero pose, stamped as given (no checks)."""
+    payload = bytearray(encode_joint_state(JointState(ares.DOF_NAMES, np.zeros(ares.DOF_COUNT), stamp=0.0, seq=seq,
+                                                      stream="ares"), names_inline=False))
+    struct.pack_into("<d", payload, 16, stamp)  # the codec would refuse to encode a bad stamp
+    return bytes(payload)
+
+
+def test_hostile_stamps_and_requests_change_nothing(stack):
+    """Finding 3: a NaN stamp raised in the callback with no report; an infinite one made a movement
+    vanish; a future one ended a 3 s jab after 0.51 s; an old one preempted it; a request nested
+    1,000 levels deep got no reply. Finding 5: a 10 MB primitive name was echoed whole."""
+    stack.wait_idle()
+    reply = stack.perform(primitive="jab", duration_s=1.5, id="steady")
+    assert reply.accepted, reply
+    started = stack.wait_event("started", "steady")
+    for stamp in (float("nan"), float("inf"), 1e300, -5.0, started.sim_time + 100.0, 0.05):
+        stack.session.put(keys.joint_states("ares"), state_frame(stamp))
+    finished = stack.wait_event("finished", "steady")
+    assert abs(finished.sim_time - started.sim_time - 1.5) <= TICK_S + 1e-6  # neither cut short nor preempted
+    assert stack.event("preempted", "steady") is None and stack.event("aborted", "steady") is None
+    with stack.lock:
+        assert all(e.sim_time < 1e6 for e in stack.events)  # no stamp of a bad frame was copied into an event
+    assert wait_for(lambda: {"nan", "bad_time", "clock_jump"} <= {e.code for e in stack.errors}, 5), stack.errors
+    with stack.lock:
+        jumps = sum(e.count for e in stack.errors if e.code == "clock_jump")
+    assert jumps == 2  # the future and the old stamp, each counted
+
+    deep = b'{"primitive": "jab", "params": ' + b"[" * 1000 + b"]" * 1000 + b"}"
+    reply = perform(stack.session, "ares", deep, 10.0)
+    assert reply is not None and reply.code == "malformed" and "deeper" in reply.reason, reply
+    huge = json.dumps({"primitive": "j" * 900_000, "id": "big"}).encode()
+    reply = perform(stack.session, "ares", huge, 10.0)
+    assert reply is not None and reply.code == "malformed" and reply.primitive == "" and len(reply.reason) < 1100, reply
+    reply = perform(stack.session, "ares", b"x" * (10 << 20), 10.0)  # 10 MB: refused unread
+    assert reply is not None and reply.code == "malformed" and "larger than the limit" in reply.reason, reply
+    stack.session.put(keys.joint_states("ares"), b"x" * (10 << 20))  # dropped by the transport (shared.limits)
+    assert stack.ctl.alive()
+    assert stack.perform(primitive="shield", duration_s=0.3, id="after").accepted  # still serving
+    stack.wait_event("finished", "after")
+
+
+def test_simulator_outage_aborts_the_movement_and_nothing_runs_late(stack):
+    """Finding 4: with the simulator dead the movement never ended, and requests accepted meanwhile
+    ran 6-10 s late once it came back."""
+    stack.wait_idle()
+    assert stack.perform(primitive="hook", duration_s=3.0, id="cut").accepted
+    assert stack.perform(primitive="jab", duration_s=0.4, id="queued").accepted
+    stack.wait_event("started", "cut")
+    stack.sim.proc.kill()  # SIGKILL: no goodbye
+    aborted = stack.wait_event("aborted", "cut", timeout=10)
+    assert "no joint_states" in aborted.detail
+    expired = stack.wait_event("expired", "queued", timeout=5)
+    assert "late" in expired.detail
+    refused = stack.perform(primitive="jab", id="during")
+    assert refused is not None and not refused.accepted and refused.code == "not_ready", refused
+    with stack.lock:
+        before = len(stack.events)
+    stack.sim = ServiceProcess(["-m", "services.simulator", "--connect", stack.endpoint])  # back, its clock from 0
+
+    def regained() -> bool:
+        with stack.lock:
+            return any(e.kind == "posture_achieved" for e in stack.events[before:])
+    assert wait_for(regained, 60), stack.ctl_output()
+    assert stack.perform(primitive="jab", duration_s=0.4, id="back").accepted
+    stack.wait_event("finished", "back", timeout=30)
+    assert stack.event("started", "queued") is None and stack.event("started", "during") is None
 
 
 def test_sigterm_mid_movement_exits_cleanly(stack):

@@ -1,0 +1,1 @@
+"""``ares up`` / ``ares down`` / ``ares status``: run the stack under a supervisor."""

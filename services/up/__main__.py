@@ -1,0 +1,5 @@
+import sys
+
+from services.up.main import up
+
+sys.exit(up())
