@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import re
 
+from shared import limits
+
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 ALL_JOINT_STATES = "*/*/joint_states"
@@ -37,10 +39,10 @@ ALL_SERVICES = "service/**"
 SYSTEM_KEYS = ("robot/**", "mocap/**", "recognition/**", "prediction/**", "service/**")
 
 
-def chunk(value: str, what: str = "key chunk") -> str:
-    """Validate one key chunk (robot id, stream, primitive, service name)."""
-    if not isinstance(value, str) or not _CHUNK.match(value):
-        raise ValueError(f"{what} must be letters, digits, '_', '-' or '.', got {value!r}")
+def chunk(value: str, what: str = "key chunk", max_chars: int = limits.MAX_NAME_CHARS) -> str:
+    """Validate one key chunk (robot id, stream, primitive, service name): at most ``max_chars``."""
+    if not isinstance(value, str) or not _CHUNK.match(value) or len(value) > max_chars:
+        raise ValueError(f"{what} must be 1 to {max_chars} letters, digits, '_', '-' or '.', got {limits.shown(value)}")
     return value
 
 
@@ -77,7 +79,7 @@ def prediction(source: str, stream: str, primitive: str) -> str:
 
 
 def service_token(name: str, instance: str) -> str:
-    return f"service/{chunk(name, 'service name')}/{chunk(instance, 'instance')}"
+    return f"service/{chunk(name, 'service name')}/{chunk(instance, 'instance', limits.MAX_ID_CHARS)}"
 
 
 def service_stats(name: str, instance: str) -> str:
@@ -86,7 +88,7 @@ def service_stats(name: str, instance: str) -> str:
 
 def bus_check(instance: str) -> str:
     """A short-lived liveliness token by which a program checks that two peers meet on the bus."""
-    return f"bus/check/{chunk(instance, 'instance')}"
+    return f"bus/check/{chunk(instance, 'instance', limits.MAX_ID_CHARS)}"
 
 
 def group_member(group: str, instance: str) -> str:

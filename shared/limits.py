@@ -32,6 +32,10 @@ MAX_KEY_CHARS = 512
 MAX_DETAIL_CHARS = 1000
 #: One JSON message on the bus (requests, replies, events, results, reports).
 MAX_JSON_BYTES = 1 << 20
+#: One Zenoh message of any kind: the transport drops bigger ones before a service sees them
+#: (``transport/link/rx/max_message_size``; the largest real message, a 4096-joint frame with its
+#: names, is ~330 kB).
+MAX_MESSAGE_BYTES = 2 << 20
 #: Arrays and objects nested in one JSON message (the deepest message, Prediction, has 3).
 MAX_JSON_DEPTH = 32
 #: Mixing parameters (adverb values) in a request or an event (the primitives have 3).

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -190,6 +191,69 @@ def test_bad_frames_are_reported_and_the_good_stream_keeps_being_classified(bus,
                                 for _, s in stats.items), timeout=5)
     assert service.table.get("mocap/bad/joint_states") is not None  # the bad stream is tracked, classifies nothing
     assert not results.where(keys.recognition("mocap", "bad", "jab"))
+
+
+def test_hostile_seqs_stamps_and_layouts_never_reach_a_result_or_a_counter(bus, service, jab):
+    """Finding 6: one frame with seq 2^62 set `dropped` to 4.6e18; finding 2: a frame stamped 1e300
+    was copied into the result (and killed the recorder downstream); finding 5: 20,000 frames each
+    announcing a new layout took a classifier from 204 to 453 MB."""
+    errors = Collector(bus, "service/classifier/jab/errors", ErrorReport)
+    results = Collector(bus, "recognition/mocap/*/jab", RecognitionResult)
+    stats = Collector(bus, keys.service_stats("classifier", "jab"), ServiceStats)
+    pub = publisher(bus, keys.mocap_joint_states("h"))
+    frames = performance(jab, frames=30)
+    for i in range(10):
+        pub.put(payload(frames[i], i))
+    for seq, stamp in ((2**62, 0.1), (11, 1e300), (12, float("inf")), (13, -1.0)):
+        bad = bytearray(payload(frames[10], 10))
+        bad[8:16] = int(seq).to_bytes(8, "little")
+        bad[16:24] = np.float64(stamp).tobytes()
+        pub.put(bytes(bad))
+    for i in range(10, 20):  # from seq 2^40 + 10 on: a jump, a discontinuity, not 2^40 lost frames
+        pub.put(payload(frames[i], i + 2**40, stamp=0.01 * i))
+    rk = keys.recognition("mocap", "h", "jab")
+    assert wait_for(lambda: len(results.where(rk)) == 20, timeout=20)
+    got = results.where(rk)
+    assert all(r.stamp < 1.0 for r in got)  # no rejected stamp ever republished
+    assert [r.seq for r in got] == [*range(10), *(i + 2**40 for i in range(10, 20))]
+
+    def counted(s: ServiceStats) -> bool:
+        c = s.counters
+        return (c.get("frames_rejected") == 4 and c.get("seq_jumps") == 1 and c.get("error.bad_seq") == 1
+                and c.get("error.bad_time") == 2 and c.get("error.nan") == 1)
+    assert wait_for(lambda: any(counted(s) for _, s in stats.items), timeout=10), stats.items[-1][1].counters
+    assert all(s.counters.get("dropped", 0) == 0 for _, s in stats.items)
+    assert {"bad_seq", "bad_time", "nan", "seq_jump"} <= {e.code for _, e in errors.items}
+
+    # a flood of never-seen layouts (paced, so what grows is what is kept): the registry stays bounded
+    flood = publisher(bus, keys.mocap_joint_states("flood"))
+    rss0 = service._process.memory_info().rss
+    for i in range(20_000):
+        names = tuple(f"flood{i}_{k}" for k in range(4))
+        flood.put(encode_joint_state(JointState(names, np.zeros(4), stamp=0.01 * i, seq=i, stream="flood")))
+        if i % 500 == 499:
+            time.sleep(0.1)
+    assert wait_for(lambda: service.counters["frames_in"] >= 20_000 + 24, timeout=60)
+    from shared.codec import LAYOUTS
+
+    assert len(LAYOUTS) <= 1 + 64 and len(service.mapper) <= 64
+    growth = (service._process.memory_info().rss - rss0) / 2**20
+    print(f"classifier RSS +{growth:.0f} MB over 20,000 new layouts")
+    assert growth < 40, growth
+
+
+def test_folded_error_reports_add_up_to_what_was_rejected(bus, service):
+    """Finding 6: folding errors into one report a second lost the rest of a burst (230 rejected,
+    the reports carried 124). Every report's count now adds up to the counter."""
+    errors = Collector(bus, "service/classifier/jab/errors", ErrorReport)
+    pub = publisher(bus, keys.mocap_joint_states("burst"))
+    for _ in range(230):
+        pub.put(b"not a frame at all")
+    assert wait_for(lambda: service.counters["error.decode"] >= 230, timeout=20)
+    total = lambda: sum(e.count for k, e in errors.items if e.code == "decode" and e.key == "mocap/burst/joint_states")
+    assert wait_for(lambda: total() == 230, timeout=5), total()
+    time.sleep(1.5)
+    assert total() == 230 and service.counters["error.decode"] == 230
 
 
 def test_publish_every_decimates_but_never_hides_a_decision_change(router, bus, jab, hook, jab_classifier):

@@ -272,3 +272,82 @@ def test_live_viewer_and_loopback_server(router, bus, spawn, tmp_path):
     finally:
         viewer.kill()
         viewer.wait(10)
+
+
+def test_hostile_times_seqs_and_layouts_cost_one_message_each(router, bus, spawn, tmp_path):
+    """Findings 2, 5, 6: a JSON message timed 1e300 made `ares record` exit 1 within 0.2 s; 20,000
+    frames each announcing a new layout took it from 84 to 522 MB; a frame with seq 2^62 corrupted
+    the loss counters. Now each is a raw record (or a counted jump) and recording goes on."""
+    out = tmp_path / "hostile.mcap"
+    stats = StatsWatch(bus)
+    gauges: dict[str, float] = {}
+    bus.declare_subscriber("service/recorder/*/stats", lambda s: gauges.update(
+        decode_message(ServiceStats, s.payload.to_bytes()).gauges))
+    rec = spawn("-m", "services.recorder", "--connect", router, "--mcap", str(out), "--stats-period-s", "0.1",
+                "--no-liveliness", "--instance", "h1")
+    block = zenoh.CongestionControl.BLOCK
+    pubs = {k: bus.declare_publisher(k, congestion_control=block) for k in (
+        keys.events("ares"), keys.recognition("robot", "ares", "jab"), "robot/ares/errors", keys.joint_states("ares"),
+        keys.mocap_joint_states("flood"))}
+    assert all(wait_subscribed(p) for p in pubs.values()), rec.output()
+    huge = {"sim_time": 1e300}
+    pubs[keys.events("ares")].put(json.dumps({"kind": "started", "id": "x", "primitive": "jab", **huge}).encode())
+    pubs[keys.recognition("robot", "ares", "jab")].put(json.dumps({
+        "source": "robot", "stream": "ares", "primitive": "jab", "seq": 1, "stamp": 1e300, "probability": 0.5,
+        "log_likelihood_ratio": 0.0, "decision": False, "phase": 0.5, "n": 2, "frames": 1}).encode())
+    pubs["robot/ares/errors"].put(json.dumps({"service": "x", "code": "c", "detail": "d", "wall_time": 1e300}).encode())
+    js = bytearray(frame(0, inline=True))
+    js[16:24] = np.float64(1e300).tobytes()  # the stamp field of the header
+    pubs[keys.joint_states("ares")].put(bytes(js))
+    time.sleep(0.5)
+    assert rec.alive(), rec.output()
+
+    # joint frames: seq 0..9, then 2^40 (a jump, not 2^40 lost frames), then 2^62 (out of range)
+    for i in range(10):
+        pubs[keys.joint_states("ares")].put(frame(i, inline=i == 0))
+    pubs[keys.joint_states("ares")].put(encode_joint_state(JointState(ares.DOF_NAMES, np.zeros(132), stamp=1.0,
+                                                                      seq=2**40, stream="ares")))
+    bad_seq = bytearray(frame(11, inline=False))
+    bad_seq[8:16] = (2**62).to_bytes(8, "little")
+    pubs[keys.joint_states("ares")].put(bytes(bad_seq))
+
+    # a flood of layouts: 20,000 frames, each with names never seen before
+    rss0 = None
+    assert wait_for(lambda: "rss_mb" in gauges, 10)
+    rss0 = gauges["rss_mb"]
+    for i in range(20_000):  # paced, so what grows is what is kept, not a backlog in the queues
+        names = tuple(f"j{i}_{k}" for k in range(8))
+        pubs[keys.mocap_joint_states("flood")].put(encode_joint_state(JointState(names, np.zeros(8), stamp=0.01 * i,
+                                                                                 seq=i, stream="flood")))
+        if i % 500 == 499:
+            time.sleep(0.15)
+    assert wait_for(lambda: stats.get("received") >= 4 + 12 + 20_000, 120), stats.counters
+    time.sleep(0.5)
+    assert rec.alive()
+    assert gauges["layouts_registered"] <= 1 + 64  # the Ares layout and at most MAX_LAYOUTS announced ones
+    growth = gauges["rss_mb"] - rss0
+    print(f"recorder RSS {rss0:.0f} -> {gauges['rss_mb']:.0f} MB over 20,000 new layouts")
+    assert growth < 40, growth  # the red team measured +438 MB
+    assert stats.get("seq_gaps") == 0 and stats.get("seq_jumps") == 1, stats.counters
+    assert rec.terminate() == 0
+    messages, _ = read_mcap(out)
+    raw = Counter((ch.topic, json.loads(m.data)["error"]) for _, ch, m in messages if ch.topic.startswith("_raw/"))
+    assert raw == {("_raw/robot/ares/events", "decode"): 1, ("_raw/recognition/robot/ares/jab", "decode"): 1,
+                   ("_raw/robot/ares/errors", "decode"): 1, ("_raw/robot/ares/joint_states", "bad_time"): 1,
+                   ("_raw/robot/ares/joint_states", "bad_seq"): 1}, raw
+    frames = [decode_message(JointStateRecord, m.data).seq for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    assert frames == [*range(10), 2**40]
+    assert sum(1 for _, ch, _ in messages if ch.topic == keys.mocap_joint_states("flood")) == 20_000  # none lost
+
+
+def test_a_rerun_server_on_other_hosts_must_be_asked_for():
+    """Finding 7: --rerun-bind 0.0.0.0 exposed the Rerun server with only an INFO line."""
+    from services.recorder.config import RecorderConfig
+    from shared.config import ConfigError
+
+    with pytest.raises(ConfigError, match="no authentication"):
+        RecorderConfig(rerun_serve=True, rerun_bind="0.0.0.0")
+    with pytest.raises(ConfigError, match="no authentication"):
+        RecorderConfig(rerun_serve=True, rerun_bind="192.168.1.5")
+    assert RecorderConfig(rerun_serve=True, rerun_bind="0.0.0.0", rerun_allow_remote=True).rerun_bind == "0.0.0.0"
+    assert RecorderConfig(rerun_serve=True, rerun_bind="127.0.0.1").rerun_bind == "127.0.0.1"

@@ -275,6 +275,14 @@ def test_simulator_process_commands_errors_and_sigterm(bus, router, spawn):
         assert wait_for(lambda: any(e.code == code for e in errors), timeout=5), (code, [e.code for e in errors])
     report = next(e for e in errors if e.code == "out_of_limits")
     assert report.service == "simulator" and report.key == "robot/ares/joint_commands" and "r_elbow_z" in report.detail
+    # a burst: folded into a report a second, whose counts add up to every rejection (finding 6: 230
+    # rejected, the reports carried 124)
+    for _ in range(230):
+        pub.put(bad["out_of_limits"])
+    rejected = lambda: sum(e.count for e in errors if e.code == "out_of_limits")  # noqa: E731
+    assert wait_for(lambda: rejected() == 231, timeout=10), rejected()
+    time.sleep(1.2)
+    assert rejected() == 231
     assert proc.alive()
     time.sleep(0.5)
     with lock:
