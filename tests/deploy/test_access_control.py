@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from services.perform.main import perform
+from shared.control.client import perform
 from shared import ares, keys
 from shared.bus import BusError, open_session
 from shared.codec import JointCommand, decode_joint_state, decode_message, encode_joint_command
