@@ -40,6 +40,10 @@ def parse_json_model(cls: type[M], text: str | bytes, origin: str, error: type[E
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise error(f"{origin}: not valid JSON: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except UnicodeDecodeError as exc:  # bytes that are not UTF-8 (or -16/-32) text
+        raise error(f"{origin}: not UTF-8 text: {exc.reason} at byte {exc.start}") from None
+    except RecursionError:
+        raise error(f"{origin}: JSON nested too deeply") from None
     if extra and isinstance(data, dict):
         data = {**data, **extra}
     try:
@@ -56,6 +60,8 @@ def load_json_model(cls: type[M], path: str | Path, error: type[Exception],
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text: {exc.reason} at byte {exc.start}") from None
     return parse_json_model(cls, text, str(path), error, extra)
 
 

@@ -13,6 +13,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property tests: the same examples on every run (reproducible failures, no flaky CI), no deadline
+# (a shared 2-core machine makes timings meaningless), no example database written into the tree.
+settings.register_profile("ares", derandomize=True, deadline=None, database=None, max_examples=200,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.load_profile("ares")
 
 REPO = Path(__file__).resolve().parents[1]
 
