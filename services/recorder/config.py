@@ -46,7 +46,8 @@ class RecorderConfig(ServiceConfig):
     rotate_bytes: int = field(default=0, metadata=_h("start a new MCAP file after this many bytes (0 = never)"))
     rotate_seconds: float = field(default=0.0, metadata=_h("start a new MCAP file after this many seconds (0 = never)"))
     compression: str = field(default="zstd", metadata=_h("MCAP chunk compression", choices=sorted(COMPRESSION)))
-    queue_capacity: int = field(default=50_000, metadata=_h("samples buffered per subscription before Zenoh back-pressures"))
+    queue_capacity: int = field(default=10_000, metadata=_h(
+        "samples buffered per subscription before Zenoh back-pressures (memory bound: ~1 s at the rated 10,000/s)"))
     mcap_queue: int = field(default=10_000, metadata=_h(
         "records waiting for the MCAP writer beyond which no more samples are taken (memory bound; back-pressure)"))
     rrd: str | None = field(default=None, metadata=_h("Rerun .rrd file to write ({time} = UTC start time)", metavar="FILE"))

@@ -39,8 +39,8 @@ def reject_constant(name: str):
 
 
 def test_every_benchmark_is_covered():
-    assert set(BENCHMARKS) == {"classifier_service", "controller", "core", "fit_regularization", "mocap", "prediction",
-                               "recognition", "recorder", "simulator"}
+    assert set(BENCHMARKS) == {"classifier_service", "controller", "core", "fit_regularization", "fuzz", "mocap",
+                               "prediction", "recognition", "recorder", "simulator", "soak"}
 
 
 @pytest.mark.parametrize("name", BENCHMARKS)
