@@ -87,11 +87,11 @@ def bus(router: str):
 class ServiceProcess:
     """A service started as a real subprocess (``python -m ...``), stopped with SIGTERM."""
 
-    def __init__(self, args: list[str], env: dict[str, str] | None = None, host=None) -> None:
+    def __init__(self, args: list[str], env: dict[str, str] | None = None, host=None, cwd: Path = REPO) -> None:
         self.args = args
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         cmd = [sys.executable, *args]
-        self.proc = subprocess.Popen(host.command(*cmd) if host is not None else cmd, cwd=REPO, env=full_env,
+        self.proc = subprocess.Popen(host.command(*cmd) if host is not None else cmd, cwd=cwd, env=full_env,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def alive(self) -> bool:
@@ -117,8 +117,8 @@ def spawn() -> Iterator:
     running is terminated at the end of the test."""
     started: list[ServiceProcess] = []
 
-    def _spawn(*args: str, env: dict[str, str] | None = None, host=None) -> ServiceProcess:
-        sp = ServiceProcess(list(args), env, host)
+    def _spawn(*args: str, env: dict[str, str] | None = None, host=None, cwd: Path = REPO) -> ServiceProcess:
+        sp = ServiceProcess(list(args), env, host, cwd)
         started.append(sp)
         return sp
 

@@ -146,3 +146,69 @@ def test_no_program_takes_a_password_on_its_command_line():
                     and obj.__module__.startswith("services.")):
                 flags = [o for a in build_parser(obj)._actions for o in a.option_strings]
                 assert not [f for f in flags if "password" in f or "secret" in f], (name, obj, flags)
+
+
+def test_the_tls_router_config_has_the_same_rules_as_the_password_one():
+    import json
+
+    import zenoh
+
+    plain = json.loads(zenoh.Config.from_file(str(ROUTER_CONFIG)).get_json("access_control"))
+    tls = json.loads(zenoh.Config.from_file(str(ROUTER_CONFIG.with_name("zenoh-router-tls.json5"))).get_json("access_control"))
+    assert plain["rules"] == tls["rules"] and plain["policies"] == tls["policies"]
+    assert [(s["id"], s["usernames"]) for s in plain["subjects"]] == [(s["id"], s["cert_common_names"]) for s in tls["subjects"]]
+    from shared.credentials import ROLES
+
+    assert {s["id"] for s in plain["subjects"]} == set(ROLES)
+
+
+@pytest.mark.slow
+def test_tls_with_client_certificates_identifies_each_program(tmp_path, spawn):
+    """The stronger option: mutual TLS, subjects by certificate CN (deploy/make-certs)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: deploy/make-certs needs it")
+    certs = tmp_path / "deploy" / "secrets" / "tls"
+    subprocess.run([str(REPO / "deploy" / "make-certs"), str(certs)], check=True, capture_output=True)
+    endpoint = f"tls/localhost:{free_port()}"
+    # the config names its certificates relative to the router's working directory
+    router = spawn("-m", "services.router", "--zenoh-config", str(ROUTER_CONFIG.with_name("zenoh-router-tls.json5")),
+                   "--listen", endpoint, cwd=tmp_path)
+
+    def session(role: str | None):
+        config = None if role is None else str(certs / f"{role}.json5")
+        return open_session(BusConfig(mode="client", connect=[endpoint], zenoh_config=config))
+
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            observer = session("observer")
+            break
+        except BusError:
+            assert time.monotonic() < deadline and router.alive(), router.output()
+            time.sleep(0.2)
+    heard: list[bytes] = []
+    listener = session("simulator")  # another program: a session hears its own puts without the router
+    listener.declare_subscriber(keys.joint_commands("ares"), lambda s: heard.append(s.payload.to_bytes()))
+    controller = session("controller")
+    time.sleep(0.5)
+    controller.put(keys.joint_commands("ares"), b"from the controller")
+    observer.put(keys.joint_commands("ares"), b"from the observer")
+    assert wait_for(lambda: b"from the controller" in heard, 5)
+    time.sleep(0.5)
+    assert heard == [b"from the controller"]
+    with pytest.raises(BusError):  # no client certificate: no session
+        open_session(BusConfig(mode="client", connect=[endpoint],
+                               zenoh_config=str(_ca_only(certs, tmp_path))))
+    for s in (controller, observer, listener):
+        s.close()
+    assert router.terminate() == 0
+
+
+def _ca_only(certs, tmp_path):
+    """A client config that trusts the CA but presents no certificate of its own."""
+    path = tmp_path / "no-cert.json5"
+    path.write_text('{ transport: { link: { tls: { root_ca_certificate: "%s" } } } }' % (certs / "ca.pem"))
+    return path
