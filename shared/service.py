@@ -96,9 +96,13 @@ class Service:
         watch = ReachabilityWatch(self.session, self.config, self.log, self.config.warn_no_peer_s).start()
         try:
             self._token = self.session.liveliness().declare_token(keys.service_token(self.name, self.instance))
-            self._error_pub = self.session.declare_publisher(self.errors_key, encoding=json_encoding(ErrorReport))
+            # Reports and stats are few: ahead of bulk data in the transmit queues, so a congested link
+            # drops frames before it drops the reports that count them (still DROP: never stall a service)
+            self._error_pub = self.session.declare_publisher(self.errors_key, encoding=json_encoding(ErrorReport),
+                                                             priority=zenoh.Priority.DATA_HIGH)
             self._stats_pub = self.session.declare_publisher(keys.service_stats(self.name, self.instance),
-                                                             encoding=json_encoding(ServiceStats))
+                                                             encoding=json_encoding(ServiceStats),
+                                                             priority=zenoh.Priority.DATA_HIGH)
             self.start()
             self.log.info("%s %s running", self.name, self.instance)
             next_stats = time.monotonic() + self.config.stats_period_s
