@@ -20,7 +20,16 @@ from shared.credentials import ROLES, CredentialsError, make_credentials
 
 @dataclass
 class CredentialsConfig:
-    """Make the Zenoh users and passwords of a deployment."""
+    """Make the Zenoh users and passwords of a deployment.
+
+    A random password per role of the access-control list in deploy/zenoh-router.json5:
+    DIR/<role>.cred (one line user:password) for each program's --credentials, and DIR/users.txt
+    for the router's --users; all mode 600 (docs/security.md).
+
+    examples:
+      ares credentials deploy/secrets
+      ares credentials deploy/secrets --roles simulator controller operator --overwrite
+    """
 
     directory: str = field(default="", metadata={"help": "where to write them (e.g. deploy/secrets, git-ignored)",
                                                  "positional": True})

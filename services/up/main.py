@@ -41,7 +41,18 @@ def _run_dir_field():
 
 @dataclass
 class UpConfig(BusConfig):
-    """Start the stack and restart any service that dies."""
+    """Start the stack and restart any service that dies.
+
+    Runs a router, the recorder, the simulator, the controller and one classifier per primitive,
+    each a fork of this supervisor, and starts one again at once when it dies; Ctrl-C or SIGTERM
+    (ares down) stops them in order. State and logs in --run-dir (docs/reliability.md).
+
+    examples:
+      ares up
+      ares up --detach --primitives jab hook --record ''
+      ares up --mode client --router-config deploy/zenoh-router.json5 --users deploy/secrets/users.txt \
+              --credentials-dir deploy/secrets
+    """
 
     credentials: str | None = field(default=None, metadata={"cli": False})  # per role: --credentials-dir
     run_dir: str = _run_dir_field()
@@ -185,7 +196,15 @@ def _detach(sup: Supervisor, cfg: UpConfig) -> int:
 # ---------------------------------------------------------------------------------- ares down
 @dataclass
 class DownConfig:
-    """Stop the stack `ares up` started."""
+    """Stop the stack `ares up` started.
+
+    Sends SIGTERM to the supervisor of --run-dir, which stops every service in reverse start order,
+    and waits until it is gone.
+
+    examples:
+      ares down
+      ares down --run-dir /var/run/ares
+    """
 
     run_dir: str = _run_dir_field()
     timeout_s: float = field(default=60.0, metadata={"help": "how long to wait for everything to stop"})
@@ -212,7 +231,16 @@ def down(argv: Sequence[str] | None = None) -> int:
 # -------------------------------------------------------------------------------- ares status
 @dataclass
 class StatusConfig(BusConfig):
-    """List the services `ares up` runs."""
+    """List the services `ares up` runs.
+
+    One row per service: name, instance, pid, alive (its process runs and its liveliness token is
+    on the bus) and how often it was restarted; exit code 1 when one is not alive.
+
+    examples:
+      ares status
+      ares status --json
+      ares status --credentials deploy/secrets/observer.cred
+    """
 
     mode: str = field(default="client", metadata={
         "help": "Zenoh mode (client: ask the router, which knows every token)"})
