@@ -231,15 +231,16 @@ class ControllerService(Service):
             return
         self._seq += 1
 
-    def _send_events(self, events) -> None:
+    def _send_events(self, events, journal: bool = True) -> None:
+        # the journal first: once anyone has heard "started", a successor knows what to end
+        if journal and any(e.kind in JOURNALED for e in events):
+            self._write_journal()
         for event in events:
             self._event_pub.put(encode_message(event))
             self.counters[f"events.{event.kind}"] += 1
             if event.kind in ("started", *END_KINDS):
                 self.log.info("%s %s %s at sim %.3f s %s", event.kind, event.primitive, event.id, event.sim_time,
                               event.detail)
-        if any(e.kind in JOURNALED for e in events):
-            self._write_journal()
 
     # --------------------------------------------------------------- journal (supervised restarts)
     def _write_journal(self) -> None:
@@ -283,8 +284,8 @@ class ControllerService(Service):
         except (KeyError, TypeError, ValueError) as exc:
             self.log.warning("journal %s malformed (%s): ignored", path, exc)
             events = []
-        with self._out_lock:
-            self._send_events(events)
+        with self._out_lock:  # the predecessor's entries stay in the journal until these are out
+            self._send_events(events, journal=False)
         self._write_journal()
 
     def step(self) -> float:

@@ -335,8 +335,9 @@ def test_hostile_times_seqs_and_layouts_cost_one_message_each(router, bus, spawn
     assert raw == {("_raw/robot/ares/events", "decode"): 1, ("_raw/recognition/robot/ares/jab", "decode"): 1,
                    ("_raw/robot/ares/errors", "decode"): 1, ("_raw/robot/ares/joint_states", "bad_time"): 1,
                    ("_raw/robot/ares/joint_states", "bad_seq"): 1}, raw
-    frames = [decode_message(JointStateRecord, m.data).seq for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
-    assert frames == [*range(10), 2**40]
+    robot = [m for _, ch, m in messages if ch.topic == keys.joint_states("ares")]
+    assert [m.sequence for m in robot] == [*range(10), 2**40 & 0xFFFFFFFF]  # MCAP's sequence is 32 bits
+    assert ros2_decode(robot[-1].data).header.stamp.sec == 1
     assert sum(1 for _, ch, _ in messages if ch.topic == keys.mocap_joint_states("flood")) == 20_000  # none lost
 
 

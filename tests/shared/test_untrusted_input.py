@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared import ares, keys, limits
+from shared import ares, keys, limits, ros2
 from shared.codec import (CodecError, JointCommand, JointState, LayoutRegistry, decode_joint_command,
                           decode_joint_state, decode_message, encode_joint_command, encode_joint_state, encode_message)
 from shared.credentials import CredentialsError, parse_line, read_dictionary
@@ -217,8 +217,11 @@ def test_json_depth_check_measures_nesting_exactly(value, extra):
 def test_recorder_decoder_turns_anything_into_one_record(key, payload):
     rec = Decoder().decode(key, payload, recv_ns=1_700_000_000_000_000_000)
     assert 0 <= rec.publish_ns < 2**64 and 0 <= rec.sequence < 2**32
-    model = RECORD_TYPES[rec.schema]
-    decode_message(model, rec.data)  # what goes into MCAP validates as its schema
+    if rec.schema == ros2.JOINT_STATE:  # joint frames are recorded as CDR sensor_msgs/JointState
+        stamp, names, _, _ = ros2.decode_joint_state(rec.data)
+        assert limits.time_ok(stamp) and all(len(n) <= limits.MAX_NAME_CHARS for n in names)
+    else:
+        decode_message(RECORD_TYPES[rec.schema], rec.data)  # what goes into MCAP validates as its schema
     assert (rec.error is None) == (not rec.topic.startswith("_raw/"))
 
 
