@@ -32,13 +32,19 @@ from shared.primitive import Primitive
 
 @dataclass
 class RecognizerOutput:
-    """Per-frame results for k primitives: arrays of shape (T, k), ``mixing`` (T, k, S) or None."""
+    """Per-frame results for k primitives: arrays of shape (T, k); the optional ones are None when
+    the model has no such estimate (and NaN where it has none for that frame and primitive):
+    ``mixing`` (T, k, S) estimated mixing parameters (adverbs, in the primitive's adverb order),
+    ``duration`` (T, k) estimated duration of the movement in seconds, ``hypotheses`` (T,) how
+    many hypotheses the model followed at each frame (its cost)."""
 
     probability: np.ndarray
     decision: np.ndarray
     phase: np.ndarray
     log_likelihood_ratio: np.ndarray
     mixing: np.ndarray | None = None
+    duration: np.ndarray | None = None
+    hypotheses: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.probability.shape[0]

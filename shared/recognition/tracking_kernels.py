@@ -1,0 +1,771 @@
+"""The compiled ``tracking`` filter: one frame of the forward filter over rest, other motion, the
+after states and the tracks, for one stream. ``tests/reference_tracking.py`` states the same math
+in plain Python; the tests hold the two equal. See docs/recognition.md ("The tracking model").
+
+Everything the kernel reads and writes is in five flat arrays, so a call costs a few array
+arguments (numba unboxes each one):
+
+* ``fpar`` (float64) settings, ``ipar`` (int64) sizes and per-primitive / per-group records with
+  offsets into ``ipar`` (index lists) and ``fdat`` (float64 data: templates, priors, postures);
+* ``sf`` (float64) and ``si`` (int64) one stream's state, laid out by :func:`state_layout`.
+
+A track record (``TREC + 2·PMAX + PMAX²`` floats) holds its primitive, onset time, log-rate
+linearization point, log weight (everything not depending on θ), the scalar c of its quadratic,
+its context level, then A (PMAX × PMAX), b and θ. The evidence about θ is −½ (c − 2bᵀθ + θᵀAθ).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+NEG = -1e300
+LOG_2PI = math.log(2.0 * math.pi)
+MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
+
+# ---- fpar: settings
+(F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
+ F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
+ F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_SIZE) = range(25)
+
+# ---- ipar header
+(I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
+ I_BIAS, I_PRIM_BASE, I_GROUP_BASE, I_HEADER) = range(17)
+# ---- per-primitive record in ipar
+(PR_OWN, PR_J, PR_CTX, PR_CTX_LEN, PR_CTX_VAL, PR_GROUP, PR_K, PR_G, PR_TAB, PR_LAM, PR_GRID_N, PR_GRID_C,
+ PR_GRID_A, PR_S, PR_RATE, PR_CTX_SET, PR_SIZE) = range(17)
+# ---- per-group record in ipar
+(GR_DOFS, GR_LEN, GR_VAL, GR_NPRIM, GR_SIZE) = range(5)
+
+# ---- sf scalars
+(S_T_PREV, S_HAVE_PREV, S_NOISE_VAR, S_NOISE_INIT, S_HIST_N, S_OTHER, S_FRAMES, S_SCALARS) = range(8)
+# ---- track record fields (then A, b, θ)
+(T_PRIM, T_T0, T_RHO, T_LOGW, T_C, T_LEVEL, TREC) = range(7)
+# ---- output columns per primitive (then the mixing parameters)
+(O_PROB, O_LLR, O_DECISION, O_PHASE, O_DURATION, OUT_FIXED) = range(6)
+
+_JIT = dict(cache=True, error_model="numpy")
+_INLINE = dict(cache=True, error_model="numpy", inline="always")
+
+@numba.njit(cache=True)
+def track_size(pmax: int) -> int:
+    return TREC + pmax * pmax + 2 * pmax
+
+
+@numba.njit(cache=True)
+def dof_stats_size(pmax: int) -> int:
+    return pmax * pmax + pmax + 1
+
+
+def state_layout(ipar: np.ndarray, joint: bool) -> dict[str, int]:
+    """Offsets of the parts of ``sf`` (and its total size) for a packed model."""
+    b, k, g, pmax, jmax, cap, slots = (int(ipar[i]) for i in (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS))
+    nctx, levels, mmax = int(ipar[I_NCTX]), int(ipar[I_LEVELS]), int(ipar[I_MMAX])
+    out = {}
+    pos = S_SCALARS
+    for name, size in (("rest", g * slots), ("after", k), ("after_t", k), ("after_level", k),
+                       ("after_pose", k * jmax), ("hist", 3 * b), ("ctx", nctx * levels * (2 + mmax)),
+                       ("tracks", cap * track_size(pmax)),
+                       ("dofstats", cap * jmax * dof_stats_size(pmax) if not joint else 0)):
+        out[name] = pos
+        pos += size
+    out["size"] = pos
+    return out
+
+
+# ------------------------------------------------------------------------------ small helpers
+@numba.njit(**_INLINE)
+def _lae(a: float, b: float) -> float:
+    """log(e^a + e^b), with NEG as log 0."""
+    if a <= NEG * 0.5:
+        return b
+    if b <= NEG * 0.5:
+        return a
+    if a > b:
+        return a + math.log1p(math.exp(b - a))
+    return b + math.log1p(math.exp(a - b))
+
+
+@numba.njit(**_INLINE)
+def _gauss(x: float, mu: float, var: float, log_other: float) -> float:
+    d = x - mu
+    return -0.5 * d * d / var - 0.5 * (LOG_2PI + math.log(var)) - log_other
+
+
+@numba.njit(**_INLINE)
+def _insert_top(top: np.ndarray, count: int, m: int, value: float) -> int:
+    """Keep the m largest values seen in top[0:count] (descending); returns the new count."""
+    if m == 0:
+        return 0
+    if count < m:
+        i = count
+        count += 1
+    elif value > top[m - 1]:
+        i = m - 1
+    else:
+        return count
+    while i > 0 and top[i - 1] < value:
+        top[i] = top[i - 1]
+        i -= 1
+    top[i] = value
+    return count
+
+
+@numba.njit(**_INLINE)
+def _cholesky_logdet_solve(a: np.ndarray, ao: int, p: int, pmax: int, b: np.ndarray, bo: int,
+                           l_buf: np.ndarray, x: np.ndarray) -> float:
+    """Solve A x = b (A symmetric positive definite, stored p×p at a[ao], row stride pmax) into x;
+    returns log det A (or NaN if A is not positive definite)."""
+    logdet = 0.0
+    for i in range(p):
+        for j in range(i + 1):
+            s = a[ao + i * pmax + j]
+            for q in range(j):
+                s -= l_buf[i * pmax + q] * l_buf[j * pmax + q]
+            if i == j:
+                if s <= 0.0:
+                    return math.nan
+                r = math.sqrt(s)
+                l_buf[i * pmax + i] = r
+                logdet += 2.0 * math.log(r)
+            else:
+                l_buf[i * pmax + j] = s / l_buf[j * pmax + j]
+    for i in range(p):
+        s = b[bo + i]
+        for q in range(i):
+            s -= l_buf[i * pmax + q] * x[q]
+        x[i] = s / l_buf[i * pmax + i]
+    for i in range(p - 1, -1, -1):
+        s = x[i]
+        for q in range(i + 1, p):
+            s -= l_buf[q * pmax + i] * x[q]
+        x[i] = s / l_buf[i * pmax + i]
+    return logdet
+
+
+@numba.njit(**_INLINE)
+def _log_ml(a: np.ndarray, ao: int, b: np.ndarray, bo: int, c: float, p: int, pmax: int,
+            l_buf: np.ndarray, x: np.ndarray) -> float:
+    """−½ (c − bᵀA⁻¹b) − ½ log det A; x receives A⁻¹ b."""
+    logdet = _cholesky_logdet_solve(a, ao, p, pmax, b, bo, l_buf, x)
+    if logdet != logdet:
+        return NEG
+    quad = 0.0
+    for i in range(p):
+        quad += b[bo + i] * x[i]
+    return -0.5 * (c - quad) - 0.5 * logdet
+
+
+@numba.njit(**_INLINE)
+def _context_level(extra: float, step: float, levels: int) -> int:
+    if extra < step / math.sqrt(2.0):
+        return 0
+    lv = int(math.floor(math.log2(extra / step) + 0.5)) + 1
+    return min(lv, levels - 1)
+
+
+@numba.njit(**_INLINE)
+def _context_extra(level: int, step: float) -> float:
+    if level == 0:
+        return 0.0
+    return step * 2.0 ** (level - 1)
+
+
+# ------------------------------------------------------------------------------ the frame
+@numba.njit(**_JIT)
+def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
+    """(Σ evidence, offset of its top-m excesses, their count) of a primitive's held DOFs at a
+    context level, computed once per frame and context set (cached in sf)."""
+    mmax = ipar[I_MMAX]
+    levels = ipar[I_LEVELS]
+    rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
+    cset = ipar[rec + PR_CTX_SET]
+    base = lay_ctx + (cset * levels + level) * (2 + mmax)
+    if sf[base] != 0.0:  # done this frame; sf[base] = 1 + count
+        return sf[base + 1], base + 2, int(sf[base]) - 1
+    log_other = ipar[I_LOG_OTHER]
+    var = hold + _context_extra(level, fpar[F_CTX_STEP]) ** 2
+    floor = fpar[F_LOG_FLOOR]
+    n = ipar[rec + PR_CTX_LEN]
+    off, voff = ipar[rec + PR_CTX], ipar[rec + PR_CTX_VAL]
+    m = int(fpar[F_OUT_FRAC] * (ipar[rec + PR_J] + n)) if fpar[F_TOLERANCE] > 0.5 else 0
+    m = min(m, mmax)
+    total = 0.0
+    count = 0
+    top = sf[base + 2: base + 2 + mmax]
+    for i in range(n):
+        d = ipar[off + i]
+        g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
+        total += g
+        if g < floor:
+            count = _insert_top(top, count, m, floor - g)
+    sf[base] = 1.0 + count
+    sf[base + 1] = total
+    return total, base + 2, count
+
+
+@numba.njit(**_JIT)
+def _robust_group(fpar, ipar, fdat, x, group, var, top):
+    """Σ evidence of a rest group's DOFs at their posture, the worst (within the budget) floored."""
+    grec = ipar[I_GROUP_BASE] + group * GR_SIZE
+    n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
+    log_other = ipar[I_LOG_OTHER]
+    floor = fpar[F_LOG_FLOOR]
+    m = min(int(fpar[F_OUT_FRAC] * n) if fpar[F_TOLERANCE] > 0.5 else 0, ipar[I_MMAX])
+    total = 0.0
+    count = 0
+    for i in range(n):
+        d = ipar[off + i]
+        g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
+        total += g
+        if g < floor:
+            count = _insert_top(top, count, m, floor - g)
+    for i in range(count):
+        total += top[i]
+    return total
+
+
+@numba.njit(**_JIT)
+def _noise(fpar, ipar, sf, lay, x, dt):
+    """Joint-noise variance: fixed, or the running median-of-second-differences estimate."""
+    if fpar[F_TOLERANCE] < 0.5:
+        return 0.0
+    if fpar[F_NOISE_FIXED] >= 0.0:
+        return fpar[F_NOISE_FIXED]
+    b = ipar[I_B]
+    h = lay[5]
+    n = int(sf[S_HIST_N])
+    # shift the 3-frame history and append x
+    for d in range(b):
+        sf[h + d] = sf[h + b + d]
+        sf[h + b + d] = sf[h + 2 * b + d]
+        sf[h + 2 * b + d] = x[d]
+    n = min(n + 1, 3)
+    sf[S_HIST_N] = n
+    if n == 3:
+        diff = np.empty(b)
+        for d in range(b):
+            diff[d] = abs(sf[h + 2 * b + d] - 2.0 * sf[h + b + d] + sf[h + d])
+        med = np.median(diff)
+        v = (med / MEDIAN_ABS_TO_SIGMA) ** 2
+        if sf[S_NOISE_INIT] < 0.5:
+            sf[S_NOISE_VAR] = v
+            sf[S_NOISE_INIT] = 1.0
+        else:
+            sf[S_NOISE_VAR] += min(1.0, dt / fpar[F_NOISE_TIME]) * (v - sf[S_NOISE_VAR])
+    return min(sf[S_NOISE_VAR], fpar[F_NOISE_MAX_VAR])
+
+
+@numba.njit(**_JIT)
+def _template_row(fdat, tab, g_points, j, width, phi, jd, out):
+    """Channels of DOF jd at phase phi (linear between grid points; constant, not moving, beyond)."""
+    k = (width - 3) // 2
+    if phi <= 0.0 or phi >= 1.0:
+        row = tab + ((0 if phi <= 0.0 else g_points - 1) * j + jd) * width
+        for c in range(width):
+            out[c] = fdat[row + c]
+        for c in range(k + 1, 2 * k + 2):
+            out[c] = 0.0
+        return
+    pos = phi * (g_points - 1)
+    i = min(int(math.floor(pos)), g_points - 2)
+    f = pos - i
+    r0 = tab + (i * j + jd) * width
+    r1 = r0 + j * width
+    for c in range(width):
+        out[c] = (1.0 - f) * fdat[r0 + c] + f * fdat[r1 + c]
+
+
+@numba.njit(**_JIT)
+def _track_total(ipar, sf, tr, dofstats, joint, pmax, l_buf, xbuf):
+    """log weight of a track: its θ-free part plus the log marginal likelihood of its quadratic(s)."""
+    prim = int(sf[tr + T_PRIM])
+    k = ipar[ipar[I_PRIM_BASE] + prim * PR_SIZE + PR_K]
+    p = k + 1
+    a_off = tr + TREC
+    b_off = a_off + pmax * pmax
+    if joint:
+        return sf[tr + T_LOGW] + _log_ml(sf, a_off, sf, b_off, sf[tr + T_C], p, pmax, l_buf, xbuf)
+    j = ipar[ipar[I_PRIM_BASE] + prim * PR_SIZE + PR_J]
+    total = sf[tr + T_LOGW]
+    ds = dof_stats_size(pmax)
+    for jd in range(j):
+        o = dofstats + jd * ds
+        total += _log_ml(sf, o, sf, o + pmax * pmax, sf[o + pmax * pmax + pmax], p, pmax, l_buf, xbuf)
+    return total
+
+
+@numba.njit(**_JIT)
+def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scratch_j, scratch_r,
+                  scratch_w, scratch_g, scratch_row, top, l_buf, xbuf):
+    """Score the frame under one track: regression update of its quadratic (own DOFs), its held
+    DOFs at its context level, outliers within the budget."""
+    pmax = ipar[I_PMAX]
+    mmax = ipar[I_MMAX]
+    prim = int(sf[tr + T_PRIM])
+    rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
+    k, j, g_points, tab = ipar[rec + PR_K], ipar[rec + PR_J], ipar[rec + PR_G], ipar[rec + PR_TAB]
+    own = ipar[rec + PR_OWN]
+    p = k + 1
+    width = 2 * k + 3
+    joint = fpar[F_JOINT] > 0.5
+    tolerance = fpar[F_TOLERANCE] > 0.5
+    floor = fpar[F_LOG_FLOOR]
+    log_other = ipar[I_LOG_OTHER]
+    rate = math.exp(sf[tr + T_RHO])
+    phi = (t - sf[tr + T_T0]) * rate
+    theta = tr + TREC + pmax * pmax + pmax
+    moved_sq = 0.0
+    for jd in range(j):
+        _template_row(fdat, tab, g_points, j, width, phi, jd, scratch_row)
+        mu = scratch_row[0]
+        dmu = scratch_row[k + 1]
+        resid = scratch_row[2 * k + 2]
+        q_hat = mu
+        speed = dmu
+        for c in range(k):
+            th = sf[theta + c]
+            q_hat += scratch_row[1 + c] * th
+            speed += scratch_row[k + 2 + c] * th
+            scratch_j[jd * pmax + c] = scratch_row[1 + c]
+        scratch_j[jd * pmax + k] = phi * speed
+        start = fdat[tab + jd * width]
+        moved = q_hat - start
+        moved_sq += moved * moved
+        var = hold
+        if tolerance:
+            grow = min(fpar[F_GAIN] * abs(moved), fpar[F_TRACK_MAX])
+            jit = fpar[F_JITTER] * rate * speed
+            var += grow * grow + jit * jit + resid
+        d = ipar[own + jd]
+        r = x[d] - mu
+        e = r
+        for c in range(p):
+            e -= scratch_j[jd * pmax + c] * sf[theta + c]
+        scratch_r[jd] = r
+        scratch_w[jd] = 1.0 / var
+        scratch_g[jd] = _gauss(e, 0.0, var, fdat[log_other + d])
+    extra = fpar[F_CTX_GAIN] * math.sqrt(moved_sq / max(j, 1)) if tolerance else 0.0
+    level = _context_level(extra, fpar[F_CTX_STEP], ipar[I_LEVELS])
+    sf[tr + T_LEVEL] = level
+    ctx_total, ctx_top, ctx_count = _context(fpar, ipar, fdat, sf, lay[6], x, prim, level, hold)
+    # Outliers: the largest excesses below the floor among own DOFs and held DOFs, within the budget.
+    m = min(int(fpar[F_OUT_FRAC] * (j + ipar[rec + PR_CTX_LEN])) if tolerance else 0, mmax)
+    count = 0
+    for i in range(ctx_count):
+        count = _insert_top(top, count, m, sf[ctx_top + i])
+    for jd in range(j):
+        if scratch_g[jd] < floor:
+            count = _insert_top(top, count, m, floor - scratch_g[jd])
+    threshold = top[count - 1] if count == m and m > 0 else math.inf
+    if count < m:
+        threshold = 0.0  # every DOF below the floor fits in the budget
+    logw = sf[tr + T_LOGW] + ctx_total
+    # held DOFs among the outliers: their excesses are in the budget if at or above the threshold
+    for i in range(ctx_count):
+        if m > 0 and sf[ctx_top + i] >= threshold:
+            logw += sf[ctx_top + i]
+    a_off = tr + TREC
+    b_off = a_off + pmax * pmax
+    ds = dof_stats_size(pmax)
+    for jd in range(j):
+        g = scratch_g[jd]
+        if m > 0 and g < floor and floor - g >= threshold:
+            logw += floor
+            continue
+        w = scratch_w[jd]
+        r = scratch_r[jd]
+        d = ipar[own + jd]
+        logw += 0.5 * (math.log(w) - LOG_2PI) - fdat[log_other + d]
+        row = jd * pmax
+        for a in range(p):
+            ja = w * scratch_j[row + a]
+            for b in range(a + 1):
+                sf[a_off + a * pmax + b] += ja * scratch_j[row + b]
+            sf[b_off + a] += ja * r
+        sf[tr + T_C] += w * r * r
+        if not joint:
+            o = dofstats + jd * ds
+            for a in range(p):
+                ja = w * scratch_j[row + a]
+                for b in range(a + 1):
+                    sf[o + a * pmax + b] += ja * scratch_j[row + b]
+                sf[o + pmax * pmax + a] += ja * r
+            sf[o + pmax * pmax + pmax] += w * r * r
+    sf[tr + T_LOGW] = logw
+    # keep A symmetric (the kernel accumulates the lower triangle)
+    for a in range(p):
+        for b in range(a):
+            sf[a_off + b * pmax + a] = sf[a_off + a * pmax + b]
+    if not joint:
+        for jd in range(j):
+            o = dofstats + jd * ds
+            for a in range(p):
+                for b in range(a):
+                    sf[o + b * pmax + a] = sf[o + a * pmax + b]
+    logdet = _cholesky_logdet_solve(sf, a_off, p, pmax, sf, b_off, l_buf, xbuf)
+    if logdet == logdet:
+        for c in range(p):
+            sf[theta + c] = xbuf[c]
+
+
+@numba.njit(**_JIT)
+def _new_track(ipar, fdat, sf, tr, dofstats, prim, t, logw, joint):
+    """A track starting at t: the prior as its quadratic, θ at the prior mean."""
+    pmax = ipar[I_PMAX]
+    rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
+    k, lam, rate = ipar[rec + PR_K], ipar[rec + PR_LAM], ipar[rec + PR_RATE]
+    p = k + 1
+    for i in range(track_size(pmax)):
+        sf[tr + i] = 0.0
+    sf[tr + T_PRIM] = prim
+    sf[tr + T_T0] = t
+    sf[tr + T_RHO] = 0.5 * (fdat[rate] + fdat[rate + 1])
+    half_logdet = 0.0
+    a_off = tr + TREC
+    for i in range(p):
+        sf[a_off + i * pmax + i] = fdat[lam + i]
+        half_logdet += 0.5 * math.log(fdat[lam + i])
+    sf[tr + T_LOGW] = logw + half_logdet
+    if not joint:
+        j = ipar[rec + PR_J]
+        ds = dof_stats_size(pmax)
+        for jd in range(j):
+            o = dofstats + jd * ds
+            for i in range(ds):
+                sf[o + i] = 0.0
+            for i in range(p):
+                sf[o + i * pmax + i] = fdat[lam + i]
+        sf[tr + T_LOGW] += half_logdet * (j - 1)
+
+
+@numba.njit(**_JIT)
+def _remove_track(sf, si, lay_tracks, lay_dof, idx, tsize, dsize):
+    """Drop track idx by moving the last one into its place."""
+    last = si[0] - 1
+    if idx != last:
+        a, b = lay_tracks + idx * tsize, lay_tracks + last * tsize
+        for i in range(tsize):
+            sf[a + i] = sf[b + i]
+        if dsize > 0:
+            a, b = lay_dof + idx * dsize, lay_dof + last * dsize
+            for i in range(dsize):
+                sf[a + i] = sf[b + i]
+    si[0] = last
+
+
+@numba.njit(**_JIT)
+def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
+    """One frame x (B,) at time t (s) of one stream; writes out (k, OUT_FIXED + SMAX).
+    Returns 0, or −1 when t is earlier than the previous frame (nothing changed)."""
+    b_dofs, k, ng, pmax, jmax = ipar[I_B], ipar[I_K], ipar[I_G], ipar[I_PMAX], ipar[I_JMAX]
+    cap, slots, smax, levels, mmax = ipar[I_CAP], ipar[I_SLOTS], ipar[I_SMAX], ipar[I_LEVELS], ipar[I_MMAX]
+    joint = fpar[F_JOINT] > 0.5
+    lay_rest, lay_after, lay_after_t, lay_after_lv, lay_pose, lay_hist, lay_ctx, lay_tracks, lay_dof = (
+        lay[0], lay[1], lay[2], lay[3], lay[4], lay[5], lay[6], lay[7], lay[8])
+    tsize = track_size(pmax)
+    dsize = 0 if joint else jmax * dof_stats_size(pmax)
+    if sf[S_HAVE_PREV] > 0.5 and t < sf[S_T_PREV]:
+        return -1
+    dt = t - sf[S_T_PREV] if sf[S_HAVE_PREV] > 0.5 else 0.0
+    sf[S_T_PREV] = t
+    sf[S_HAVE_PREV] = 1.0
+    sf[S_FRAMES] += 1.0
+    nvar = _noise(fpar, ipar, sf, lay, x, dt)
+    hold = fpar[F_HOLD_VAR] + nvar
+    # scratch
+    scratch_j = np.empty(jmax * pmax)
+    scratch_r = np.empty(jmax)
+    scratch_w = np.empty(jmax)
+    scratch_g = np.empty(jmax)
+    scratch_row = np.empty(2 * pmax + 3)
+    top = np.empty(mmax + jmax + 1)
+    l_buf = np.empty(pmax * pmax)
+    xbuf = np.empty(pmax)
+    for i in range(ipar[I_NCTX] * levels):
+        sf[lay_ctx + i * (2 + mmax)] = 0.0
+    # ---- transition probabilities over dt (continuous time)
+    r_rest = fpar[F_ONSET] + fpar[F_RO]
+    leave_rest = -math.expm1(-r_rest * dt)
+    p_on = fpar[F_ONSET] / r_rest * leave_rest
+    p_ro = fpar[F_RO] / r_rest * leave_rest
+    p_or = -math.expm1(-fpar[F_OR] * dt)
+    p_ao = -math.expm1(-fpar[F_AO] * dt)
+    moving = dt > 0.0
+    # ---- rest slots, other, after (from the previous frame's normalized weights)
+    prev_other = sf[S_OTHER]
+    other = prev_other - fpar[F_OR] * dt
+    held_frames = 0
+    if moving:
+        held_frames = min(max(int(math.ceil(fpar[F_REST_HOLD] / dt - 1e-9)), 0), slots - 1)
+    prev_rest = np.empty(ng * slots)
+    for i in range(ng * slots):
+        prev_rest[i] = sf[lay_rest + i]
+    lp_ro = math.log(p_ro) if p_ro > 0.0 else NEG
+    for gi in range(ng):
+        total = NEG
+        for i in range(slots):
+            total = _lae(total, prev_rest[gi * slots + i])
+        if moving:
+            other = _lae(other, total + lp_ro)
+        if moving:
+            for i in range(slots):
+                sf[lay_rest + gi * slots + i] = NEG
+            arrive = prev_other + (math.log(p_or / ng) if p_or > 0.0 else NEG)
+            for i in range(slots):
+                w = prev_rest[gi * slots + i]
+                if w <= NEG * 0.5:
+                    continue
+                age = min(i + 1, slots - 1)
+                if age >= held_frames:
+                    age = slots - 1
+                o = lay_rest + gi * slots + age
+                sf[o] = _lae(sf[o], w - r_rest * dt)
+            dest = slots - 1 if held_frames == 0 else 0
+            o = lay_rest + gi * slots + dest
+            sf[o] = _lae(sf[o], arrive)
+    lp_ao = math.log(p_ao) if p_ao > 0.0 else NEG
+    prev_after = np.empty(k)
+    for i in range(k):
+        prev_after[i] = sf[lay_after + i]
+        if moving:
+            other = _lae(other, prev_after[i] + lp_ao)
+        if prev_after[i] > NEG * 0.5:
+            sf[lay_after + i] = prev_after[i] - fpar[F_AO] * dt
+    # ---- tracks past their end hand their weight to their primitive's after state
+    idx = 0
+    while idx < si[0]:
+        tr = lay_tracks + idx * tsize
+        prim = int(sf[tr + T_PRIM])
+        rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
+        kc = ipar[rec + PR_K]
+        theta = tr + TREC + pmax * pmax + pmax
+        rho_hat = sf[tr + T_RHO] + sf[theta + kc]
+        if (t - sf[tr + T_T0]) * math.exp(rho_hat) > 1.0 + 0.5 * dt * math.exp(rho_hat) + 1e-12:
+            w = _track_total(ipar, sf, tr, lay_dof + idx * dsize, joint, pmax, l_buf, xbuf)
+            a = sf[lay_after + prim]
+            if a <= NEG * 0.5 or w > a:
+                j, tab, g_points = ipar[rec + PR_J], ipar[rec + PR_TAB], ipar[rec + PR_G]
+                width = 2 * kc + 3
+                for jd in range(j):
+                    row = tab + ((g_points - 1) * j + jd) * width
+                    v = fdat[row]
+                    for c in range(kc):
+                        v += fdat[row + 1 + c] * sf[theta + c]
+                    sf[lay_pose + prim * jmax + jd] = v
+                sf[lay_after_t + prim] = sf[tr + T_T0] + math.exp(-rho_hat)
+                sf[lay_after_lv + prim] = sf[tr + T_LEVEL]
+            sf[lay_after + prim] = _lae(a, w)
+            _remove_track(sf, si, lay_tracks, lay_dof, idx, tsize, dsize)
+        else:
+            idx += 1
+    # ---- spawn one track per primitive (from held rest; from anywhere with rest off)
+    if moving:
+        log_early = fpar[F_LOG_EARLY]
+        for prim in range(k):
+            rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
+            gi = ipar[rec + PR_GROUP]
+            grec = ipar[I_GROUP_BASE] + gi * GR_SIZE
+            if fpar[F_REST] > 0.5:
+                src = prev_rest[gi * slots + slots - 1]
+                early = NEG
+                for i in range(slots - 1):
+                    early = _lae(early, prev_rest[gi * slots + i])
+                if early > NEG * 0.5 and log_early > NEG * 0.5:
+                    src = _lae(src, early + log_early)
+            else:
+                src = prev_other
+                for i in range(ng * slots):
+                    src = _lae(src, prev_rest[i])
+                for i in range(k):
+                    src = _lae(src, prev_after[i])
+            if src <= NEG * 0.5 or p_on <= 0.0:
+                continue
+            logw = src + math.log(p_on / ipar[grec + GR_NPRIM])
+            if logw <= -fpar[F_BEAM]:
+                continue
+            if si[0] >= cap:
+                continue
+            slot = si[0]
+            si[0] += 1
+            _new_track(ipar, fdat, sf, lay_tracks + slot * tsize, lay_dof + slot * dsize, prim, t, logw, joint)
+    # ---- emissions
+    z = NEG
+    for gi in range(ng):
+        e = _robust_group(fpar, ipar, fdat, x, gi, hold, top)
+        for i in range(slots):
+            o = lay_rest + gi * slots + i
+            if sf[o] > NEG * 0.5:
+                sf[o] += e
+                z = _lae(z, sf[o])
+    z = _lae(z, other)
+    log_other = ipar[I_LOG_OTHER]
+    floor = fpar[F_LOG_FLOOR]
+    for prim in range(k):
+        a = sf[lay_after + prim]
+        if a <= NEG * 0.5:
+            continue
+        rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
+        j, own = ipar[rec + PR_J], ipar[rec + PR_OWN]
+        spread = fpar[F_AFTER_SPEED] * max(t - sf[lay_after_t + prim], 0.0)
+        var = hold + spread * spread
+        ctx_total, ctx_top, ctx_count = _context(fpar, ipar, fdat, sf, lay_ctx, x, prim,
+                                                 int(sf[lay_after_lv + prim]), hold)
+        m = min(int(fpar[F_OUT_FRAC] * (j + ipar[rec + PR_CTX_LEN])) if fpar[F_TOLERANCE] > 0.5 else 0, mmax)
+        count = 0
+        for i in range(ctx_count):
+            count = _insert_top(top, count, m, sf[ctx_top + i])
+        total = ctx_total
+        for jd in range(j):
+            d = ipar[own + jd]
+            g = _gauss(x[d], sf[lay_pose + prim * jmax + jd], var, fdat[log_other + d])
+            total += g
+            if g < floor:
+                count = _insert_top(top, count, m, floor - g)
+        for i in range(count):
+            total += top[i]
+        sf[lay_after + prim] = a + total
+        z = _lae(z, sf[lay_after + prim])
+    totals = np.empty(si[0])
+    for idx in range(si[0]):
+        tr = lay_tracks + idx * tsize
+        _update_track(fpar, ipar, fdat, sf, lay, tr, lay_dof + idx * dsize, x, t, nvar, hold, scratch_j,
+                      scratch_r, scratch_w, scratch_g, scratch_row, top, l_buf, xbuf)
+        totals[idx] = _track_total(ipar, sf, tr, lay_dof + idx * dsize, joint, pmax, l_buf, xbuf)
+        z = _lae(z, totals[idx])
+    # ---- normalize
+    for i in range(ng * slots):
+        o = lay_rest + i
+        if sf[o] > NEG * 0.5:
+            sf[o] -= z
+    sf[S_OTHER] = other - z
+    for prim in range(k):
+        if sf[lay_after + prim] > NEG * 0.5:
+            sf[lay_after + prim] -= z
+    for idx in range(si[0]):
+        sf[lay_tracks + idx * tsize + T_LOGW] -= z
+        totals[idx] -= z
+    # ---- prune: below the beam, then the least probable beyond max_tracks
+    beam = fpar[F_BEAM]
+    idx = 0
+    n = si[0]
+    while idx < si[0]:
+        if totals[idx] <= -beam:
+            last = si[0] - 1
+            totals[idx] = totals[last]
+            _remove_track(sf, si, lay_tracks, lay_dof, idx, tsize, dsize)
+        else:
+            idx += 1
+    maxt = ipar[I_MAXTRACKS]
+    while si[0] > maxt:
+        worst = 0
+        for idx in range(1, si[0]):
+            if totals[idx] < totals[worst]:
+                worst = idx
+        last = si[0] - 1
+        totals[worst] = totals[last]
+        _remove_track(sf, si, lay_tracks, lay_dof, worst, tsize, dsize)
+    # ---- move the rate linearization points
+    hop = fpar[F_RATE_HOP]
+    for idx in range(si[0]):
+        tr = lay_tracks + idx * tsize
+        prim = int(sf[tr + T_PRIM])
+        kc = ipar[ipar[I_PRIM_BASE] + prim * PR_SIZE + PR_K]
+        theta = tr + TREC + pmax * pmax + pmax
+        delta = sf[theta + kc]
+        if abs(delta) > hop:
+            sf[tr + T_RHO] += delta
+            _shift(sf, tr + TREC, tr + TREC + pmax * pmax, tr + T_C, kc + 1, pmax, kc, delta)
+            sf[theta + kc] -= delta
+            if not joint:
+                j = ipar[ipar[I_PRIM_BASE] + prim * PR_SIZE + PR_J]
+                ds = dof_stats_size(pmax)
+                for jd in range(j):
+                    o = lay_dof + idx * dsize + jd * ds
+                    _shift(sf, o, o + pmax * pmax, o + pmax * pmax + pmax, kc + 1, pmax, kc, delta)
+    _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out)
+    return 0
+
+
+@numba.njit(**_INLINE)
+def _shift(sf, a_off, b_off, c_off, p, pmax, axis, delta):
+    """Re-express −½ (c − 2bᵀθ + θᵀAθ) for a linearization point moved by delta along one axis:
+    c ← c − 2 b_axis δ + A_axis,axis δ², b ← b − A[:, axis] δ."""
+    b_axis = sf[b_off + axis]
+    sf[c_off] += -2.0 * b_axis * delta + sf[a_off + axis * pmax + axis] * delta * delta
+    for i in range(p):
+        sf[b_off + i] -= sf[a_off + i * pmax + axis] * delta
+
+
+@numba.njit(**_JIT)
+def _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out):
+    k, ng, slots, pmax, smax = ipar[I_K], ipar[I_G], ipar[I_SLOTS], ipar[I_PMAX], ipar[I_SMAX]
+    tsize = track_size(pmax)
+    lay_rest, lay_after, lay_tracks = lay[0], lay[1], lay[7]
+    none = sf[S_OTHER]
+    for i in range(ng * slots):
+        none = _lae(none, sf[lay_rest + i])
+    for i in range(k):
+        none = _lae(none, sf[lay_after + i])
+    mass = np.full(k, NEG)
+    best = np.full(k, -1)
+    for idx in range(si[0]):
+        prim = int(sf[lay_tracks + idx * tsize + T_PRIM])
+        mass[prim] = _lae(mass[prim], totals[idx])
+        if best[prim] < 0 or totals[idx] > totals[best[prim]]:
+            best[prim] = idx
+    bias = ipar[I_BIAS]
+    top, top_score = -1, NEG
+    for i in range(k):
+        if mass[i] > NEG * 0.5:
+            score = mass[i] + fdat[bias + i]
+            if top < 0 or score > top_score:
+                top, top_score = i, score
+    for i in range(k):
+        row = i * (OUT_FIXED + smax)
+        prob = math.exp(mass[i]) if mass[i] > NEG * 0.5 else 0.0
+        rest_of = none
+        for q in range(k):
+            if q != i:
+                rest_of = _lae(rest_of, mass[q])
+        out[row + O_PROB] = prob
+        out[row + O_LLR] = max(mass[i], -745.0) - rest_of
+        out[row + O_DECISION] = 1.0 if (i == top and top_score > none) else 0.0
+        out[row + O_PHASE] = 0.0
+        out[row + O_DURATION] = math.nan
+        for c in range(smax):
+            out[row + OUT_FIXED + c] = math.nan
+        if best[i] < 0:
+            continue
+        tr = lay_tracks + best[i] * tsize
+        rec = ipar[I_PRIM_BASE] + i * PR_SIZE
+        kc = ipar[rec + PR_K]
+        theta = tr + TREC + pmax * pmax + pmax
+        rho_hat = sf[tr + T_RHO] + sf[theta + kc]
+        out[row + O_PHASE] = min(max((t - sf[tr + T_T0]) * math.exp(rho_hat), 0.0), 1.0)
+        if prob >= fpar[F_MIX_MIN]:
+            out[row + O_DURATION] = math.exp(-rho_hat)
+            n, gc, ga, s = ipar[rec + PR_GRID_N], ipar[rec + PR_GRID_C], ipar[rec + PR_GRID_A], ipar[rec + PR_S]
+            nearest, nearest_d = 0, math.inf
+            for gidx in range(n):
+                d2 = 0.0
+                for c in range(kc):
+                    diff = fdat[gc + gidx * kc + c] - sf[theta + c]
+                    d2 += diff * diff
+                if d2 < nearest_d:
+                    nearest, nearest_d = gidx, d2
+            for c in range(s):
+                out[row + OUT_FIXED + c] = fdat[ga + nearest * s + c]
+
+
+@numba.njit(**_JIT)
+def run(fpar, ipar, fdat, sf, si, lay, frames, times, out, counts):
+    """Frames (T, B) at times (T,) through step(); out (T, k·(OUT_FIXED + SMAX)), counts (T,) tracks.
+    Returns the index of the first frame whose time goes back, or −1."""
+    for i in range(frames.shape[0]):
+        if step(fpar, ipar, fdat, sf, si, lay, frames[i], times[i], out[i]) != 0:
+            return i
+        counts[i] = si[0]
+    return -1
