@@ -10,6 +10,11 @@ Models are registered by name in :data:`MODELS` (a factory registry, as dm_contr
 
 * ``paper`` — §V exactly: one independent :class:`~shared.recognition.Classifier` per primitive,
   each over its own primitive's DOFs, decision P(C|X) > threshold. Times are not used.
+* ``tracking`` (:data:`DEFAULT_MODEL`) — a forward filter over the whole body: rest at the
+  precondition posture, other motion, and one hypothesis per (primitive, onset) that follows the
+  movement's mixing point and rate (:mod:`shared.recognition.tracking`, docs/recognition.md). Every
+  improvement over §V is an option (``timing``, ``joint``, ``whole_body``, ``tolerance``,
+  ``rest``, ``argmax``) for the ablation; it estimates the mixing parameters and the duration.
 
 Usage::
 
@@ -129,9 +134,17 @@ class PaperRecognizer:
         return out
 
 
+def _tracking(primitives: Sequence[Primitive], **options: Any) -> Recognizer:
+    from shared.recognition.tracking import TrackingRecognizer
+
+    return TrackingRecognizer(primitives, **options)
+
+
 RecognizerFactory = Callable[..., Recognizer]
 #: Model name → factory(primitives, **options). Add a model by adding an entry.
-MODELS: dict[str, RecognizerFactory] = {"paper": PaperRecognizer}
+MODELS: dict[str, RecognizerFactory] = {"paper": PaperRecognizer, "tracking": _tracking}
+#: The model the evaluation and the services use unless told otherwise.
+DEFAULT_MODEL = "tracking"
 
 
 def make_recognizer(model: str, primitives: Sequence[Primitive], **options: Any) -> Recognizer:
