@@ -106,6 +106,7 @@ class ReferenceTracker:
         self.after_level = [0] * self.k
         self.tracks: list[Track] = []
         self.t_prev: float | None = None
+        self.x_prev: np.ndarray | None = None
         self.hist: list[np.ndarray] = []
         self.noise_var = 0.0
         self.noise_init = False
@@ -118,6 +119,14 @@ class ReferenceTracker:
     def gauss(x: float, mu: float, var: float, log_other: float) -> float:
         """log N(x; mu, var) − log p_other: one DOF's evidence for a state against 'other motion'."""
         return -0.5 * (x - mu) ** 2 / var - 0.5 * math.log(2 * math.pi * var) - log_other
+
+    def motion(self, x: np.ndarray, d: int, dt: float, nvar: float) -> float:
+        """Rest is still: ½ v² / (still² + 2 noise²) for the motion v of DOF d since the previous
+        frame (still = still_speed × dt) — a penalty, zero for a DOF that did not move."""
+        if self.x_prev is None or dt <= 0.0:
+            return 0.0
+        var = (math.radians(self.o.still_speed_deg_s) * dt) ** 2 + 2.0 * nvar
+        return 0.5 * (x[d] - self.x_prev[d]) ** 2 / var
 
     def budget(self, count: int) -> int:
         """How many of ``count`` scored DOFs may be outliers in one frame."""
@@ -190,8 +199,8 @@ class ReferenceTracker:
         p_ao = -math.expm1(-o.after_rate_hz * dt)
         lg = lambda v: math.log(v) if v > 0 else NEG  # noqa: E731
         hold = self.hold_var() + nvar
-        rest_e = [self.robust([self.gauss(x[d], v, hold, m.log_other[d]) for d, v in zip(g.dofs, g.values)])
-                  for g in groups]
+        rest_e = [self.robust([self.gauss(x[d], v, hold, m.log_other[d]) - self.motion(x, d, dt, nvar)
+                               for d, v in zip(g.dofs, g.values)]) for g in groups]
         ctx_cache: dict = {}
 
         def ctx(i: int, level: int) -> list[float]:
@@ -230,7 +239,8 @@ class ReferenceTracker:
             pm = m.prims[tr.prim]
             s = pm.templates.components
             rho_hat = tr.rho + tr.theta[s]
-            if (t - tr.t0) * math.exp(rho_hat) > 1.0 + 0.5 * dt * math.exp(rho_hat) + 1e-12:
+            # A movement lasts until the first frame at or past its end (the controller's 'finished').
+            if (t - tr.t0 - dt) * math.exp(rho_hat) >= 1.0 + 1e-9:
                 i, w = tr.prim, tr.total()
                 if new_after[i] <= NEG / 2 or w > new_after[i]:
                     ch = self.template(pm, 1.0)
@@ -284,6 +294,7 @@ class ReferenceTracker:
                 self.tracks = sorted(self.tracks, key=lambda tr: -tr.total())[: o.max_tracks]
         for tr in self.tracks:
             self.relinearize(tr)
+        self.x_prev = x.copy()
         return self.outputs(t)
 
     def update_track(self, tr: Track, x: np.ndarray, t: float, nvar: float, ctx) -> None:

@@ -173,9 +173,10 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     fpar[K.F_MIX_MIN] = MIXING_MIN_PROBABILITY
     fpar[K.F_NOISE_TIME] = NOISE_TIME_S
     fpar[K.F_NOISE_MAX_VAR] = math.radians(NOISE_MAX_DEG) ** 2
+    fpar[K.F_STILL_SPEED] = math.radians(o.still_speed_deg_s)
     layout = K.state_layout(ipar, o.joint)
     lay = np.array([layout[n] for n in ("rest", "after", "after_t", "after_level", "after_pose", "hist", "ctx",
-                                        "tracks", "dofstats")], dtype=np.int64)
+                                        "tracks", "dofstats", "prev")], dtype=np.int64)
     return PackedFilter(model, fpar, ipar, fdat.array(), layout, lay, np.asarray(columns, dtype=np.intp),
                         np.asarray(primitives, dtype=np.intp))
 

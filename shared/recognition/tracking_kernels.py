@@ -28,7 +28,7 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 # ---- fpar: settings
 (F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
  F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
- F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_SIZE) = range(25)
+ F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_SIZE) = range(26)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
@@ -67,6 +67,7 @@ def state_layout(ipar: np.ndarray, joint: bool) -> dict[str, int]:
     pos = S_SCALARS
     for name, size in (("rest", g * slots), ("after", k), ("after_t", k), ("after_level", k),
                        ("after_pose", k * jmax), ("hist", 3 * b), ("ctx", nctx * levels * (2 + mmax)),
+                       ("prev", b),
                        ("tracks", cap * track_size(pmax)),
                        ("dofstats", cap * jmax * dof_stats_size(pmax) if not joint else 0)):
         out[name] = pos
@@ -207,8 +208,9 @@ def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
 
 
 @numba.njit(**_JIT)
-def _robust_group(fpar, ipar, fdat, x, group, var, top):
-    """Σ evidence of a rest group's DOFs at their posture, the worst (within the budget) floored."""
+def _robust_group(fpar, ipar, fdat, sf, lay_prev, x, group, var, motion_var, top):
+    """Σ evidence of a rest group's DOFs at their posture and still (motion since the previous frame
+    penalized as ½ v² / motion_var; none if motion_var is 0), the worst (within the budget) floored."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
     n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
     log_other = ipar[I_LOG_OTHER]
@@ -219,6 +221,9 @@ def _robust_group(fpar, ipar, fdat, x, group, var, top):
     for i in range(n):
         d = ipar[off + i]
         g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
+        if motion_var > 0.0:
+            v = x[d] - sf[lay_prev + d]
+            g -= 0.5 * v * v / motion_var
         total += g
         if g < floor:
             count = _insert_top(top, count, m, floor - g)
@@ -463,13 +468,14 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     b_dofs, k, ng, pmax, jmax = ipar[I_B], ipar[I_K], ipar[I_G], ipar[I_PMAX], ipar[I_JMAX]
     cap, slots, smax, levels, mmax = ipar[I_CAP], ipar[I_SLOTS], ipar[I_SMAX], ipar[I_LEVELS], ipar[I_MMAX]
     joint = fpar[F_JOINT] > 0.5
-    lay_rest, lay_after, lay_after_t, lay_after_lv, lay_pose, lay_hist, lay_ctx, lay_tracks, lay_dof = (
-        lay[0], lay[1], lay[2], lay[3], lay[4], lay[5], lay[6], lay[7], lay[8])
+    lay_rest, lay_after, lay_after_t, lay_after_lv, lay_pose, lay_hist, lay_ctx, lay_tracks, lay_dof, lay_prev = (
+        lay[0], lay[1], lay[2], lay[3], lay[4], lay[5], lay[6], lay[7], lay[8], lay[9])
     tsize = track_size(pmax)
     dsize = 0 if joint else jmax * dof_stats_size(pmax)
     if sf[S_HAVE_PREV] > 0.5 and t < sf[S_T_PREV]:
         return -1
-    dt = t - sf[S_T_PREV] if sf[S_HAVE_PREV] > 0.5 else 0.0
+    had_prev = sf[S_HAVE_PREV] > 0.5
+    dt = t - sf[S_T_PREV] if had_prev else 0.0
     sf[S_T_PREV] = t
     sf[S_HAVE_PREV] = 1.0
     sf[S_FRAMES] += 1.0
@@ -543,7 +549,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         kc = ipar[rec + PR_K]
         theta = tr + TREC + pmax * pmax + pmax
         rho_hat = sf[tr + T_RHO] + sf[theta + kc]
-        if (t - sf[tr + T_T0]) * math.exp(rho_hat) > 1.0 + 0.5 * dt * math.exp(rho_hat) + 1e-12:
+        # a movement lasts until the first frame at or past its end (the controller's 'finished')
+        if (t - sf[tr + T_T0] - dt) * math.exp(rho_hat) >= 1.0 + 1e-9:
             w = _track_total(ipar, sf, tr, lay_dof + idx * dsize, joint, pmax, l_buf, xbuf)
             a = sf[lay_after + prim]
             if a <= NEG * 0.5 or w > a:
@@ -593,8 +600,11 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
             _new_track(ipar, fdat, sf, lay_tracks + slot * tsize, lay_dof + slot * dsize, prim, t, logw, joint)
     # ---- emissions
     z = NEG
+    motion_var = 0.0
+    if had_prev and dt > 0.0:
+        motion_var = (fpar[F_STILL_SPEED] * dt) ** 2 + 2.0 * nvar
     for gi in range(ng):
-        e = _robust_group(fpar, ipar, fdat, x, gi, hold, top)
+        e = _robust_group(fpar, ipar, fdat, sf, lay_prev, x, gi, hold, motion_var, top)
         for i in range(slots):
             o = lay_rest + gi * slots + i
             if sf[o] > NEG * 0.5:
@@ -685,6 +695,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
                 for jd in range(j):
                     o = lay_dof + idx * dsize + jd * ds
                     _shift(sf, o, o + pmax * pmax, o + pmax * pmax + pmax, kc + 1, pmax, kc, delta)
+    for d in range(b_dofs):
+        sf[lay_prev + d] = x[d]
     _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out)
     return 0
 

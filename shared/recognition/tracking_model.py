@@ -66,6 +66,7 @@ class TrackingOptions:
     tracking_gain: float = 0.035  # a moving DOF's tracking error grows with its distance from the start …
     tracking_max_deg: float = 0.3  # … up to this (the robot's measured tracking error)
     context_gain: float = 0.05  # held DOFs deflect by this × the RMS distance the primitive's DOFs moved
+    still_speed_deg_s: float = 1.0  # rest is still: motion since the previous frame faster than this is penalized
     rest_hold_s: float = 0.05  # a movement starts from a rest held this long (the body settles first) …
     early_onset_factor: float = 0.0  # … an earlier start is a priori this much less likely (0: never)
     timing_jitter_s: float = 0.0  # timing uncertainty: σ grows with speed (0 for the robot's clock)
@@ -92,7 +93,7 @@ class TrackingOptions:
     cache_dir: Path | None = None
 
     def __post_init__(self) -> None:
-        positive = ("hold_tolerance_deg", "epsilon_deg",
+        positive = ("hold_tolerance_deg", "still_speed_deg_s", "epsilon_deg",
                     "onset_rate_hz", "after_rate_hz", "beam")
         for name in positive:
             v = getattr(self, name)
