@@ -120,13 +120,15 @@ class ReferenceTracker:
         """log N(x; mu, var) − log p_other: one DOF's evidence for a state against 'other motion'."""
         return -0.5 * (x - mu) ** 2 / var - 0.5 * math.log(2 * math.pi * var) - log_other
 
-    def motion(self, x: np.ndarray, d: int, dt: float, nvar: float) -> float:
-        """Rest is still: ½ v² / (still² + 2 noise²) for the motion v of DOF d since the previous
-        frame (still = still_speed × dt) — a penalty, zero for a DOF that did not move."""
+    def log_still(self, x: np.ndarray, dofs, dt: float, nvar: float) -> float:
+        """log P(the body did not move since the previous frame), soft: DOFs that moved less than
+        still_sigmas × σ_v cost nothing, beyond it ½ (v²/σ_v² − still_sigmas²), with
+        σ_v² = (still_speed × dt)² + 2 noise²."""
         if self.x_prev is None or dt <= 0.0:
             return 0.0
         var = (math.radians(self.o.still_speed_deg_s) * dt) ** 2 + 2.0 * nvar
-        return 0.5 * (x[d] - self.x_prev[d]) ** 2 / var
+        c2 = self.o.still_sigmas**2
+        return -sum(max(0.0, 0.5 * ((x[d] - self.x_prev[d]) ** 2 / var - c2)) for d in dofs)
 
     def budget(self, count: int) -> int:
         """How many of ``count`` scored DOFs may be outliers in one frame."""
@@ -199,8 +201,8 @@ class ReferenceTracker:
         p_ao = -math.expm1(-o.after_rate_hz * dt)
         lg = lambda v: math.log(v) if v > 0 else NEG  # noqa: E731
         hold = self.hold_var() + nvar
-        rest_e = [self.robust([self.gauss(x[d], v, hold, m.log_other[d]) - self.motion(x, d, dt, nvar)
-                               for d, v in zip(g.dofs, g.values)]) for g in groups]
+        rest_e = [self.robust([self.gauss(x[d], v, hold, m.log_other[d]) for d, v in zip(g.dofs, g.values)])
+                  for g in groups]
         ctx_cache: dict = {}
 
         def ctx(i: int, level: int) -> list[float]:
@@ -220,14 +222,18 @@ class ReferenceTracker:
         for gi in range(ng):
             old = prev_rest[gi]
             slots = [NEG] * REST_SLOTS
-            if moving:  # every rest slot ages by a frame; slots at least held_frames old count as held
+            if moving:  # a still frame ages every rest slot by a frame (held from held_frames on);
+                # motion sends the rest back to its first slot
+                still = self.log_still(x, groups[gi].dofs, dt, nvar)
+                moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
                 arrive = prev_other + lg(p_or / ng)
+                first = REST_SLOTS - 1 if held_frames == 0 else 0
                 for i, w in enumerate(old):
                     age = min(i + 1, REST_SLOTS - 1)
                     age = REST_SLOTS - 1 if age >= held_frames else age
-                    slots[age] = logsumexp([slots[age], w - r_rest * dt])
-                dest = REST_SLOTS - 1 if held_frames == 0 else 0
-                slots[dest] = logsumexp([slots[dest], arrive])
+                    slots[age] = logsumexp([slots[age], w - r_rest * dt + still])
+                    slots[first] = logsumexp([slots[first], w - r_rest * dt + moved])
+                slots[first] = logsumexp([slots[first], arrive])
             else:
                 slots = list(old)
             new_rest.append(slots)

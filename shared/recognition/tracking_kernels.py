@@ -28,7 +28,7 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 # ---- fpar: settings
 (F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
  F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
- F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_SIZE) = range(26)
+ F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_SIZE) = range(27)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
@@ -208,9 +208,8 @@ def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
 
 
 @numba.njit(**_JIT)
-def _robust_group(fpar, ipar, fdat, sf, lay_prev, x, group, var, motion_var, top):
-    """Σ evidence of a rest group's DOFs at their posture and still (motion since the previous frame
-    penalized as ½ v² / motion_var; none if motion_var is 0), the worst (within the budget) floored."""
+def _robust_group(fpar, ipar, fdat, x, group, var, top):
+    """Σ evidence of a rest group's DOFs at their posture, the worst (within the budget) floored."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
     n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
     log_other = ipar[I_LOG_OTHER]
@@ -221,14 +220,27 @@ def _robust_group(fpar, ipar, fdat, sf, lay_prev, x, group, var, motion_var, top
     for i in range(n):
         d = ipar[off + i]
         g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
-        if motion_var > 0.0:
-            v = x[d] - sf[lay_prev + d]
-            g -= 0.5 * v * v / motion_var
         total += g
         if g < floor:
             count = _insert_top(top, count, m, floor - g)
     for i in range(count):
         total += top[i]
+    return total
+
+
+@numba.njit(**_JIT)
+def _log_still(fpar, ipar, sf, lay_prev, x, group, motion_var):
+    """log P(the group's DOFs did not move since the previous frame), soft (see the reference)."""
+    grec = ipar[I_GROUP_BASE] + group * GR_SIZE
+    n, off = ipar[grec + GR_LEN], ipar[grec + GR_DOFS]
+    c2 = fpar[F_STILL_SIGMAS] * fpar[F_STILL_SIGMAS]
+    total = 0.0
+    for i in range(n):
+        d = ipar[off + i]
+        v = x[d] - sf[lay_prev + d]
+        excess = 0.5 * (v * v / motion_var - c2)
+        if excess > 0.0:
+            total -= excess
     return total
 
 
@@ -517,9 +529,16 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         if moving:
             other = _lae(other, total + lp_ro)
         if moving:
+            # a still frame ages every rest slot by a frame (held from held_frames on); motion
+            # sends the rest back to its first slot
+            still = 0.0
+            if had_prev:
+                still = _log_still(fpar, ipar, sf, lay_prev, x, gi, (fpar[F_STILL_SPEED] * dt) ** 2 + 2.0 * nvar)
+            moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
             for i in range(slots):
                 sf[lay_rest + gi * slots + i] = NEG
             arrive = prev_other + (math.log(p_or / ng) if p_or > 0.0 else NEG)
+            first = lay_rest + gi * slots + (slots - 1 if held_frames == 0 else 0)
             for i in range(slots):
                 w = prev_rest[gi * slots + i]
                 if w <= NEG * 0.5:
@@ -528,10 +547,10 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
                 if age >= held_frames:
                     age = slots - 1
                 o = lay_rest + gi * slots + age
-                sf[o] = _lae(sf[o], w - r_rest * dt)
-            dest = slots - 1 if held_frames == 0 else 0
-            o = lay_rest + gi * slots + dest
-            sf[o] = _lae(sf[o], arrive)
+                sf[o] = _lae(sf[o], w - r_rest * dt + still)
+                if moved > NEG * 0.5:
+                    sf[first] = _lae(sf[first], w - r_rest * dt + moved)
+            sf[first] = _lae(sf[first], arrive)
     lp_ao = math.log(p_ao) if p_ao > 0.0 else NEG
     prev_after = np.empty(k)
     for i in range(k):
@@ -600,11 +619,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
             _new_track(ipar, fdat, sf, lay_tracks + slot * tsize, lay_dof + slot * dsize, prim, t, logw, joint)
     # ---- emissions
     z = NEG
-    motion_var = 0.0
-    if had_prev and dt > 0.0:
-        motion_var = (fpar[F_STILL_SPEED] * dt) ** 2 + 2.0 * nvar
     for gi in range(ng):
-        e = _robust_group(fpar, ipar, fdat, sf, lay_prev, x, gi, hold, motion_var, top)
+        e = _robust_group(fpar, ipar, fdat, x, gi, hold, top)
         for i in range(slots):
             o = lay_rest + gi * slots + i
             if sf[o] > NEG * 0.5:

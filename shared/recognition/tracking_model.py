@@ -4,7 +4,8 @@ The model is described in docs/recognition.md ("The tracking model"); in short, 
 over the states
 
 * ``rest`` of each precondition group (the body at the precondition posture), counted in frames
-  since it arrived, so a movement can start only once the rest has been held (``rest_hold_s``),
+  since it arrived or last moved, so a movement can start only once the rest has been held still
+  (``rest_hold_s``),
 * ``other`` (any other motion: every DOF uniform over its joint range — the reference density
   all likelihoods are ratios against),
 * ``after`` of each primitive (a movement has just ended: its end posture, loosening with time),
@@ -66,7 +67,8 @@ class TrackingOptions:
     tracking_gain: float = 0.035  # a moving DOF's tracking error grows with its distance from the start …
     tracking_max_deg: float = 0.3  # … up to this (the robot's measured tracking error)
     context_gain: float = 0.05  # held DOFs deflect by this × the RMS distance the primitive's DOFs moved
-    still_speed_deg_s: float = 1.0  # rest is still: motion since the previous frame faster than this is penalized
+    still_speed_deg_s: float = 0.2  # a rest counts as held only while still: no DOF moving faster than …
+    still_sigmas: float = 4.0  # … this many × (this speed × frame + noise) between frames
     rest_hold_s: float = 0.05  # a movement starts from a rest held this long (the body settles first) …
     early_onset_factor: float = 0.0  # … an earlier start is a priori this much less likely (0: never)
     timing_jitter_s: float = 0.0  # timing uncertainty: σ grows with speed (0 for the robot's clock)
@@ -93,7 +95,7 @@ class TrackingOptions:
     cache_dir: Path | None = None
 
     def __post_init__(self) -> None:
-        positive = ("hold_tolerance_deg", "still_speed_deg_s", "epsilon_deg",
+        positive = ("hold_tolerance_deg", "still_speed_deg_s", "still_sigmas", "epsilon_deg",
                     "onset_rate_hz", "after_rate_hz", "beam")
         for name in positive:
             v = getattr(self, name)
