@@ -309,7 +309,7 @@ class ReferenceTracker:
         pm = m.prims[tr.prim]
         k = pm.templates.components
         rate = math.exp(tr.rho)
-        phi = (t - tr.t0) * rate
+        phi = (t - tr.t0 - o.response_delay_s) * rate  # where the body is on the plan
         ch = self.template(pm, phi)
         own = m.body.own[tr.prim]
         start = pm.templates.table[0, :, 0]

@@ -175,6 +175,7 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     fpar[K.F_NOISE_MAX_VAR] = math.radians(NOISE_MAX_DEG) ** 2
     fpar[K.F_STILL_SPEED] = math.radians(o.still_speed_deg_s)
     fpar[K.F_STILL_SIGMAS] = o.still_sigmas
+    fpar[K.F_DELAY] = o.response_delay_s
     layout = K.state_layout(ipar, o.joint)
     lay = np.array([layout[n] for n in ("rest", "after", "after_t", "after_level", "after_pose", "hist", "ctx",
                                         "tracks", "dofstats", "prev")], dtype=np.int64)

@@ -28,7 +28,7 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 # ---- fpar: settings
 (F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
  F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
- F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_SIZE) = range(27)
+ F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_DELAY, F_SIZE) = range(28)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
@@ -332,7 +332,7 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
     floor = fpar[F_LOG_FLOOR]
     log_other = ipar[I_LOG_OTHER]
     rate = math.exp(sf[tr + T_RHO])
-    phi = (t - sf[tr + T_T0]) * rate
+    phi = (t - sf[tr + T_T0] - fpar[F_DELAY]) * rate  # where the body is on the plan
     theta = tr + TREC + pmax * pmax + pmax
     moved_sq = 0.0
     for jd in range(j):

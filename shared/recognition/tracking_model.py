@@ -72,6 +72,8 @@ class TrackingOptions:
     rest_hold_s: float = 0.05  # a movement starts from a rest held this long (the body settles first) …
     early_onset_factor: float = 0.0  # … an earlier start is a priori this much less likely (0: never)
     timing_jitter_s: float = 0.0  # timing uncertainty: σ grows with speed (0 for the robot's clock)
+    response_delay_s: float = 0.003  # the body follows a movement's plan this much later (the robot's
+    # servos at the start of a movement, measured); movements still end on the plan's clock
     noise_deg: float | None = None  # joint noise; None: estimated online from each stream
     outlier_probability: float = 1e-3  # a DOF-frame far from every template costs log(this), no more …
     outlier_fraction: float = 0.05  # … for at most this share of the DOFs a state scores in one frame
@@ -101,7 +103,7 @@ class TrackingOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("tracking_gain", "tracking_max_deg", "context_gain", "rest_hold_s", "timing_jitter_s", "rest_leave_rate_hz", "rest_enter_rate_hz", "after_speed_deg_s",
+        for name in ("tracking_gain", "tracking_max_deg", "context_gain", "rest_hold_s", "response_delay_s", "timing_jitter_s", "rest_leave_rate_hz", "rest_enter_rate_hz", "after_speed_deg_s",
                      "duration_slack"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
