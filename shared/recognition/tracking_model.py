@@ -72,8 +72,8 @@ class TrackingOptions:
     rest_hold_s: float = 0.05  # a movement starts from a rest held this long (the body settles first) …
     early_onset_factor: float = 0.0  # … an earlier start is a priori this much less likely (0: never)
     timing_jitter_s: float = 0.0  # timing uncertainty: σ grows with speed (0 for the robot's clock)
-    response_delay_s: float = 0.003  # the body follows a movement's plan this much later (the robot's
-    # servos at the start of a movement, measured); movements still end on the plan's clock
+    response_delay_s: float = 0.001  # the body follows a movement's plan this much later (the robot's
+    # servos; the end-timing optimum on the ares training set, seed 1); movements end on the plan's clock
     noise_deg: float | None = None  # joint noise; None: estimated online from each stream
     outlier_probability: float = 1e-3  # a DOF-frame far from every template costs log(this), no more …
     outlier_fraction: float = 0.05  # … for at most this share of the DOFs a state scores in one frame
