@@ -99,6 +99,7 @@ class ReferenceTracker:
         # start of a stream the rest, if any, counts as held
         n = len(self.m.body.groups) + 1
         self.rest = [[NEG] * (REST_SLOTS - 1) + [-math.log(n)] for _ in self.m.body.groups]
+        self.returning = [NEG] * len(self.m.body.groups)
         self.other = -math.log(n)
         self.after = [NEG] * self.k
         self.after_pose: list = [None] * self.k
@@ -129,6 +130,27 @@ class ReferenceTracker:
         var = (math.radians(self.o.still_speed_deg_s) * dt) ** 2 + 2.0 * nvar
         c2 = self.o.still_sigmas**2
         return -sum(max(0.0, 0.5 * ((x[d] - self.x_prev[d]) ** 2 / var - c2)) for d in dofs)
+
+    def returning_evidence(self, x: np.ndarray, group, hold: float) -> float:
+        """Returning to the rest posture: each DOF's offset from it shrinks by the same fraction
+        s ∈ [0, 1] since the previous frame (s fitted by least squares); the offset's tracking
+        tolerance grows like a moving DOF's."""
+        v = group.values
+        off = np.array([x[d] for d in group.dofs]) - v
+        if self.x_prev is None:
+            prev, s = np.zeros_like(off), 0.0
+        else:
+            prev = np.array([self.x_prev[d] for d in group.dofs]) - v
+            den = float(prev @ prev)
+            s = min(max(float(prev @ off) / den, 0.0), 1.0) if den > 0.0 else 0.0
+        nvar = hold - self.hold_var()
+        g = []
+        for i, d in enumerate(group.dofs):
+            var = hold + s * s * nvar
+            if self.o.tolerance:
+                var += min(self.o.tracking_gain * abs(off[i]), math.radians(self.o.tracking_max_deg)) ** 2
+            g.append(self.gauss(off[i], s * prev[i], var, self.m.log_other[d]))
+        return self.robust(g)
 
     def budget(self, count: int) -> int:
         """How many of ``count`` scored DOFs may be outliers in one frame."""
@@ -196,9 +218,13 @@ class ReferenceTracker:
         r_rest = o.onset_rate_hz + o.rest_leave_rate_hz
         leave_rest = -math.expm1(-r_rest * dt)
         p_on = o.onset_rate_hz / r_rest * leave_rest  # rest → a movement of its group
-        p_ro = o.rest_leave_rate_hz / r_rest * leave_rest
-        p_or = -math.expm1(-o.rest_enter_rate_hz * dt)
-        p_ao = -math.expm1(-o.after_rate_hz * dt)
+        p_ro = o.rest_leave_rate_hz / r_rest * leave_rest  # rest → other
+        r_ret = o.settle_rate_hz + o.rest_leave_rate_hz
+        leave_ret = -math.expm1(-r_ret * dt)
+        p_settle = o.settle_rate_hz / r_ret * leave_ret  # returning → rest
+        p_reto = o.rest_leave_rate_hz / r_ret * leave_ret  # returning → other
+        p_or = -math.expm1(-o.rest_enter_rate_hz * dt)  # other → returning
+        p_ao = -math.expm1(-o.after_rate_hz * dt)  # after → returning
         lg = lambda v: math.log(v) if v > 0 else NEG  # noqa: E731
         hold = self.hold_var() + nvar
         rest_e = [self.robust([self.gauss(x[d], v, hold, m.log_other[d]) for d, v in zip(g.dofs, g.values)])
@@ -215,30 +241,37 @@ class ReferenceTracker:
 
         # ---- transitions (from the previous frame's normalized weights)
         prev_rest, prev_other, prev_after = [list(r) for r in self.rest], self.other, list(self.after)
+        prev_ret = list(self.returning)
         moving = dt > 0
         ng = len(groups)
         held_frames = min(max(int(math.ceil(o.rest_hold_s / dt - 1e-9)), 0), REST_SLOTS - 1) if moving else 0
-        new_rest = []
+        new_rest, new_ret = [], []
         for gi in range(ng):
             old = prev_rest[gi]
             slots = [NEG] * REST_SLOTS
+            ret = prev_ret[gi]
             if moving:  # a still frame ages every rest slot by a frame (held from held_frames on);
                 # motion sends the rest back to its first slot
                 still = self.log_still(x, groups[gi].dofs, dt, nvar)
                 moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
-                arrive = prev_other + lg(p_or / ng)
                 first = REST_SLOTS - 1 if held_frames == 0 else 0
                 for i, w in enumerate(old):
                     age = min(i + 1, REST_SLOTS - 1)
                     age = REST_SLOTS - 1 if age >= held_frames else age
                     slots[age] = logsumexp([slots[age], w - r_rest * dt + still])
                     slots[first] = logsumexp([slots[first], w - r_rest * dt + moved])
-                slots[first] = logsumexp([slots[first], arrive])
+                slots[first] = logsumexp([slots[first], prev_ret[gi] + lg(p_settle)])
+                after_in = [prev_after[i] + lg(p_ao) for i in range(self.k) if m.body.group[i] == gi]
+                ret = logsumexp([prev_ret[gi] - r_ret * dt, prev_other + lg(p_or / ng)] + after_in)
             else:
                 slots = list(old)
             new_rest.append(slots)
-        new_other = logsumexp([prev_other - o.rest_enter_rate_hz * dt] + [logsumexp(r) + lg(p_ro) for r in prev_rest]
-                              + [a + lg(p_ao) for a in prev_after])
+            new_ret.append(ret)
+        if moving:
+            new_other = logsumexp([prev_other - o.rest_enter_rate_hz * dt] + [logsumexp(r) + lg(p_ro) for r in prev_rest]
+                                  + [r + lg(p_reto) for r in prev_ret])
+        else:
+            new_other = prev_other
         new_after = [a - o.after_rate_hz * dt if a > NEG / 2 else NEG for a in prev_after]
         alive = []
         for tr in self.tracks:  # a track past its end hands its weight to its primitive's after state
@@ -263,7 +296,7 @@ class ReferenceTracker:
                 held, early = prev_rest[gi][-1], logsumexp(prev_rest[gi][:-1])
                 src = logsumexp([held, early + lg(o.early_onset_factor)])
                 if not o.rest:
-                    src = logsumexp([logsumexp(r) for r in prev_rest] + [prev_other] + prev_after)
+                    src = logsumexp([logsumexp(r) for r in prev_rest] + prev_ret + [prev_other] + prev_after)
                 if src <= NEG / 2:
                     continue
                 logw = src + lg(p_on / k_group[gi])
@@ -279,6 +312,8 @@ class ReferenceTracker:
         # ---- emissions
         for gi in range(ng):
             new_rest[gi] = [w + rest_e[gi] if w > NEG / 2 else NEG for w in new_rest[gi]]
+            if new_ret[gi] > NEG / 2:
+                new_ret[gi] += self.returning_evidence(x, groups[gi], hold)
         for i in range(self.k):
             if new_after[i] > NEG / 2:
                 spread = math.radians(o.after_speed_deg_s) * max(t - self.after_t[i], 0.0)
@@ -288,8 +323,10 @@ class ReferenceTracker:
         for tr in self.tracks:
             self.update_track(tr, x, t, nvar, ctx)
         # ---- normalize, prune, move linearization points
-        z = logsumexp([w for r in new_rest for w in r] + [new_other] + new_after + [tr.total() for tr in self.tracks])
+        z = logsumexp([w for r in new_rest for w in r] + new_ret + [new_other] + new_after
+                      + [tr.total() for tr in self.tracks])
         self.rest = [[w - z if w > NEG / 2 else NEG for w in r] for r in new_rest]
+        self.returning = [w - z if w > NEG / 2 else NEG for w in new_ret]
         self.other = new_other - z
         self.after = [a - z if a > NEG / 2 else NEG for a in new_after]
         for tr in self.tracks:
@@ -369,7 +406,7 @@ class ReferenceTracker:
             mass[tr.prim] = logsumexp([mass[tr.prim], w])
             if best[tr.prim] is None or w > best[tr.prim][0]:
                 best[tr.prim] = (w, tr)
-        none = logsumexp([w for r in self.rest for w in r] + [self.other] + self.after)
+        none = logsumexp([w for r in self.rest for w in r] + self.returning + [self.other] + self.after)
         prob = [math.exp(v) if v > NEG / 2 else 0.0 for v in mass]
         llr = [max(mass[i], -745.0) - logsumexp([none] + [mass[j] for j in range(k) if j != i]) for i in range(k)]
         bias = list(self.o.bias) or [0.0] * k

@@ -176,9 +176,10 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     fpar[K.F_STILL_SPEED] = math.radians(o.still_speed_deg_s)
     fpar[K.F_STILL_SIGMAS] = o.still_sigmas
     fpar[K.F_DELAY] = o.response_delay_s
+    fpar[K.F_SETTLE] = o.settle_rate_hz
     layout = K.state_layout(ipar, o.joint)
     lay = np.array([layout[n] for n in ("rest", "after", "after_t", "after_level", "after_pose", "hist", "ctx",
-                                        "tracks", "dofstats", "prev")], dtype=np.int64)
+                                        "tracks", "dofstats", "prev", "returning")], dtype=np.int64)
     return PackedFilter(model, fpar, ipar, fdat.array(), layout, lay, np.asarray(columns, dtype=np.intp),
                         np.asarray(primitives, dtype=np.intp))
 
@@ -207,6 +208,7 @@ class TrackingStream:
             sf[K.S_OTHER] = -math.log(ng + 1)
             after = f.layout["after"]
             sf[after: after + len(f.model.prims)] = K.NEG
+            sf[f.layout["returning"]: f.layout["returning"] + ng] = K.NEG
 
     @property
     def frames(self) -> int:

@@ -28,7 +28,8 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 # ---- fpar: settings
 (F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
  F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
- F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_DELAY, F_SIZE) = range(28)
+ F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_DELAY, F_SETTLE,
+ F_SIZE) = range(29)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
@@ -67,7 +68,7 @@ def state_layout(ipar: np.ndarray, joint: bool) -> dict[str, int]:
     pos = S_SCALARS
     for name, size in (("rest", g * slots), ("after", k), ("after_t", k), ("after_level", k),
                        ("after_pose", k * jmax), ("hist", 3 * b), ("ctx", nctx * levels * (2 + mmax)),
-                       ("prev", b),
+                       ("prev", b), ("returning", g),
                        ("tracks", cap * track_size(pmax)),
                        ("dofstats", cap * jmax * dof_stats_size(pmax) if not joint else 0)):
         out[name] = pos
@@ -220,6 +221,45 @@ def _robust_group(fpar, ipar, fdat, x, group, var, top):
     for i in range(n):
         d = ipar[off + i]
         g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
+        total += g
+        if g < floor:
+            count = _insert_top(top, count, m, floor - g)
+    for i in range(count):
+        total += top[i]
+    return total
+
+
+@numba.njit(**_JIT)
+def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, hold, nvar, had_prev, top):
+    """Evidence for returning to the rest posture: each DOF's offset from it shrinks by one common
+    fraction s ∈ [0, 1] since the previous frame (least squares), robust as every state."""
+    grec = ipar[I_GROUP_BASE] + group * GR_SIZE
+    n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
+    log_other = ipar[I_LOG_OTHER]
+    floor = fpar[F_LOG_FLOOR]
+    tolerance = fpar[F_TOLERANCE] > 0.5
+    m = min(int(fpar[F_OUT_FRAC] * n) if tolerance else 0, ipar[I_MMAX])
+    s = 0.0
+    if had_prev:
+        num, den = 0.0, 0.0
+        for i in range(n):
+            d = ipar[off + i]
+            p = sf[lay_prev + d] - fdat[voff + i]
+            num += p * (x[d] - fdat[voff + i])
+            den += p * p
+        if den > 0.0:
+            s = min(max(num / den, 0.0), 1.0)
+    total = 0.0
+    count = 0
+    for i in range(n):
+        d = ipar[off + i]
+        o = x[d] - fdat[voff + i]
+        p = (sf[lay_prev + d] - fdat[voff + i]) if had_prev else 0.0
+        var = hold + s * s * nvar
+        if tolerance:
+            grow = min(fpar[F_GAIN] * abs(o), fpar[F_TRACK_MAX])
+            var += grow * grow
+        g = _gauss(o, s * p, var, fdat[log_other + d])
         total += g
         if g < floor:
             count = _insert_top(top, count, m, floor - g)
@@ -482,6 +522,7 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     joint = fpar[F_JOINT] > 0.5
     lay_rest, lay_after, lay_after_t, lay_after_lv, lay_pose, lay_hist, lay_ctx, lay_tracks, lay_dof, lay_prev = (
         lay[0], lay[1], lay[2], lay[3], lay[4], lay[5], lay[6], lay[7], lay[8], lay[9])
+    lay_ret = lay[10]
     tsize = track_size(pmax)
     dsize = 0 if joint else jmax * dof_stats_size(pmax)
     if sf[S_HAVE_PREV] > 0.5 and t < sf[S_T_PREV]:
@@ -507,57 +548,71 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     # ---- transition probabilities over dt (continuous time)
     r_rest = fpar[F_ONSET] + fpar[F_RO]
     leave_rest = -math.expm1(-r_rest * dt)
-    p_on = fpar[F_ONSET] / r_rest * leave_rest
-    p_ro = fpar[F_RO] / r_rest * leave_rest
-    p_or = -math.expm1(-fpar[F_OR] * dt)
-    p_ao = -math.expm1(-fpar[F_AO] * dt)
+    p_on = fpar[F_ONSET] / r_rest * leave_rest  # rest → a movement of its group
+    p_ro = fpar[F_RO] / r_rest * leave_rest  # rest → other
+    r_ret = fpar[F_SETTLE] + fpar[F_RO]
+    leave_ret = -math.expm1(-r_ret * dt)
+    p_settle = fpar[F_SETTLE] / r_ret * leave_ret  # returning → rest
+    p_reto = fpar[F_RO] / r_ret * leave_ret  # returning → other
+    p_or = -math.expm1(-fpar[F_OR] * dt)  # other → returning
+    p_ao = -math.expm1(-fpar[F_AO] * dt)  # after → returning
     moving = dt > 0.0
-    # ---- rest slots, other, after (from the previous frame's normalized weights)
+    # ---- rest slots, returning, other, after (from the previous frame's normalized weights)
     prev_other = sf[S_OTHER]
-    other = prev_other - fpar[F_OR] * dt
+    other = prev_other - fpar[F_OR] * dt if moving else prev_other
     held_frames = 0
     if moving:
         held_frames = min(max(int(math.ceil(fpar[F_REST_HOLD] / dt - 1e-9)), 0), slots - 1)
     prev_rest = np.empty(ng * slots)
     for i in range(ng * slots):
         prev_rest[i] = sf[lay_rest + i]
-    lp_ro = math.log(p_ro) if p_ro > 0.0 else NEG
+    prev_ret = np.empty(ng)
     for gi in range(ng):
-        total = NEG
-        for i in range(slots):
-            total = _lae(total, prev_rest[gi * slots + i])
-        if moving:
-            other = _lae(other, total + lp_ro)
-        if moving:
-            # a still frame ages every rest slot by a frame (held from held_frames on); motion
-            # sends the rest back to its first slot
-            still = 0.0
-            if had_prev:
-                still = _log_still(fpar, ipar, sf, lay_prev, x, gi, (fpar[F_STILL_SPEED] * dt) ** 2 + 2.0 * nvar)
-            moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
-            for i in range(slots):
-                sf[lay_rest + gi * slots + i] = NEG
-            arrive = prev_other + (math.log(p_or / ng) if p_or > 0.0 else NEG)
-            first = lay_rest + gi * slots + (slots - 1 if held_frames == 0 else 0)
-            for i in range(slots):
-                w = prev_rest[gi * slots + i]
-                if w <= NEG * 0.5:
-                    continue
-                age = min(i + 1, slots - 1)
-                if age >= held_frames:
-                    age = slots - 1
-                o = lay_rest + gi * slots + age
-                sf[o] = _lae(sf[o], w - r_rest * dt + still)
-                if moved > NEG * 0.5:
-                    sf[first] = _lae(sf[first], w - r_rest * dt + moved)
-            sf[first] = _lae(sf[first], arrive)
-    lp_ao = math.log(p_ao) if p_ao > 0.0 else NEG
+        prev_ret[gi] = sf[lay_ret + gi]
     prev_after = np.empty(k)
     for i in range(k):
         prev_after[i] = sf[lay_after + i]
-        if moving:
-            other = _lae(other, prev_after[i] + lp_ao)
-        if prev_after[i] > NEG * 0.5:
+    lp_ro = math.log(p_ro) if p_ro > 0.0 else NEG
+    lp_reto = math.log(p_reto) if p_reto > 0.0 else NEG
+    lp_settle = math.log(p_settle) if p_settle > 0.0 else NEG
+    lp_ao = math.log(p_ao) if p_ao > 0.0 else NEG
+    for gi in range(ng):
+        if not moving:
+            continue
+        total = NEG
+        for i in range(slots):
+            total = _lae(total, prev_rest[gi * slots + i])
+        other = _lae(other, total + lp_ro)
+        other = _lae(other, prev_ret[gi] + lp_reto)
+        # a still frame ages every rest slot by a frame (held from held_frames on); motion
+        # sends the rest back to its first slot
+        still = 0.0
+        if had_prev:
+            still = _log_still(fpar, ipar, sf, lay_prev, x, gi, (fpar[F_STILL_SPEED] * dt) ** 2 + 2.0 * nvar)
+        moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
+        for i in range(slots):
+            sf[lay_rest + gi * slots + i] = NEG
+        first = lay_rest + gi * slots + (slots - 1 if held_frames == 0 else 0)
+        for i in range(slots):
+            w = prev_rest[gi * slots + i]
+            if w <= NEG * 0.5:
+                continue
+            age = min(i + 1, slots - 1)
+            if age >= held_frames:
+                age = slots - 1
+            o = lay_rest + gi * slots + age
+            sf[o] = _lae(sf[o], w - r_rest * dt + still)
+            if moved > NEG * 0.5:
+                sf[first] = _lae(sf[first], w - r_rest * dt + moved)
+        sf[first] = _lae(sf[first], prev_ret[gi] + lp_settle)
+        ret = _lae(prev_ret[gi] - r_ret * dt if prev_ret[gi] > NEG * 0.5 else NEG,
+                   prev_other + (math.log(p_or / ng) if p_or > 0.0 else NEG))
+        for i in range(k):
+            if ipar[ipar[I_PRIM_BASE] + i * PR_SIZE + PR_GROUP] == gi:
+                ret = _lae(ret, prev_after[i] + lp_ao)
+        sf[lay_ret + gi] = ret
+    for i in range(k):
+        if prev_after[i] > NEG * 0.5 and moving:
             sf[lay_after + i] = prev_after[i] - fpar[F_AO] * dt
     # ---- tracks past their end hand their weight to their primitive's after state
     idx = 0
@@ -605,6 +660,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
                 src = prev_other
                 for i in range(ng * slots):
                     src = _lae(src, prev_rest[i])
+                for i in range(ng):
+                    src = _lae(src, prev_ret[i])
                 for i in range(k):
                     src = _lae(src, prev_after[i])
             if src <= NEG * 0.5 or p_on <= 0.0:
@@ -626,6 +683,9 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
             if sf[o] > NEG * 0.5:
                 sf[o] += e
                 z = _lae(z, sf[o])
+        if sf[lay_ret + gi] > NEG * 0.5:
+            sf[lay_ret + gi] += _returning(fpar, ipar, fdat, sf, lay_prev, x, gi, hold, nvar, had_prev, top)
+            z = _lae(z, sf[lay_ret + gi])
     z = _lae(z, other)
     log_other = ipar[I_LOG_OTHER]
     floor = fpar[F_LOG_FLOOR]
@@ -666,6 +726,9 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         o = lay_rest + i
         if sf[o] > NEG * 0.5:
             sf[o] -= z
+    for gi in range(ng):
+        if sf[lay_ret + gi] > NEG * 0.5:
+            sf[lay_ret + gi] -= z
     sf[S_OTHER] = other - z
     for prim in range(k):
         if sf[lay_after + prim] > NEG * 0.5:
@@ -731,10 +794,12 @@ def _shift(sf, a_off, b_off, c_off, p, pmax, axis, delta):
 def _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out):
     k, ng, slots, pmax, smax = ipar[I_K], ipar[I_G], ipar[I_SLOTS], ipar[I_PMAX], ipar[I_SMAX]
     tsize = track_size(pmax)
-    lay_rest, lay_after, lay_tracks = lay[0], lay[1], lay[7]
+    lay_rest, lay_after, lay_tracks, lay_ret = lay[0], lay[1], lay[7], lay[10]
     none = sf[S_OTHER]
     for i in range(ng * slots):
         none = _lae(none, sf[lay_rest + i])
+    for i in range(ng):
+        none = _lae(none, sf[lay_ret + i])
     for i in range(k):
         none = _lae(none, sf[lay_after + i])
     mass = np.full(k, NEG)

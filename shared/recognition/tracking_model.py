@@ -6,6 +6,8 @@ over the states
 * ``rest`` of each precondition group (the body at the precondition posture), counted in frames
   since it arrived or last moved, so a movement can start only once the rest has been held still
   (``rest_hold_s``),
+* ``returning`` to the rest posture of each group (every DOF on the straight line to it, all by
+  the same fraction per frame — how the defensive posture brings the body back),
 * ``other`` (any other motion: every DOF uniform over its joint range — the reference density
   all likelihoods are ratios against),
 * ``after`` of each primitive (a movement has just ended: its end posture, loosening with time),
@@ -83,9 +85,10 @@ class TrackingOptions:
     free_duration_factor: tuple[float, float] = (1.0 / 3.0, 10.0)  # timing off: [D_min / 3, 10 D_max]
     # ----- transition rates (per second) between the filter's states
     onset_rate_hz: float = 1.0  # rest → a movement (shared by the primitives of a rest group)
-    rest_leave_rate_hz: float = 0.2  # rest → other motion
-    rest_enter_rate_hz: float = 1.0  # other motion → rest
-    after_rate_hz: float = 3.0  # after a movement → other motion
+    rest_leave_rate_hz: float = 0.2  # rest → other motion, returning → other motion
+    rest_enter_rate_hz: float = 1.0  # other motion → returning to the rest posture
+    settle_rate_hz: float = 10.0  # returning → rest
+    after_rate_hz: float = 3.0  # after a movement → returning to the rest posture
     after_speed_deg_s: float = 30.0  # the after state's end posture loosens at this speed
     # ----- decision and pruning
     threshold: float = 0.5  # ``argmax`` off: decide a primitive when its probability exceeds this
@@ -97,7 +100,7 @@ class TrackingOptions:
     cache_dir: Path | None = None
 
     def __post_init__(self) -> None:
-        positive = ("hold_tolerance_deg", "still_speed_deg_s", "still_sigmas", "epsilon_deg",
+        positive = ("hold_tolerance_deg", "still_speed_deg_s", "still_sigmas", "settle_rate_hz", "epsilon_deg",
                     "onset_rate_hz", "after_rate_hz", "beam")
         for name in positive:
             v = getattr(self, name)
