@@ -131,10 +131,10 @@ class ReferenceTracker:
         c2 = self.o.still_sigmas**2
         return -sum(max(0.0, 0.5 * ((x[d] - self.x_prev[d]) ** 2 / var - c2)) for d in dofs)
 
-    def returning_evidence(self, x: np.ndarray, group, hold: float) -> float:
+    def returning_evidence(self, x: np.ndarray, group, hold: float, dt: float) -> float:
         """Returning to the rest posture: each DOF's offset from it shrinks by the same fraction
-        s ∈ [0, 1] since the previous frame (s fitted by least squares); the offset's tracking
-        tolerance grows like a moving DOF's."""
+        s ∈ [0, e^(−dt / return_time)] since the previous frame (s fitted by least squares); the
+        offset's tracking tolerance grows like a moving DOF's."""
         v = group.values
         off = np.array([x[d] for d in group.dofs]) - v
         if self.x_prev is None:
@@ -142,7 +142,8 @@ class ReferenceTracker:
         else:
             prev = np.array([self.x_prev[d] for d in group.dofs]) - v
             den = float(prev @ prev)
-            s = min(max(float(prev @ off) / den, 0.0), 1.0) if den > 0.0 else 0.0
+            s_max = math.exp(-dt / self.o.return_time_s)
+            s = min(max(float(prev @ off) / den, 0.0), s_max) if den > 0.0 else 0.0
         nvar = hold - self.hold_var()
         g = []
         for i, d in enumerate(group.dofs):
@@ -313,7 +314,7 @@ class ReferenceTracker:
         for gi in range(ng):
             new_rest[gi] = [w + rest_e[gi] if w > NEG / 2 else NEG for w in new_rest[gi]]
             if new_ret[gi] > NEG / 2:
-                new_ret[gi] += self.returning_evidence(x, groups[gi], hold)
+                new_ret[gi] += self.returning_evidence(x, groups[gi], hold, dt)
         for i in range(self.k):
             if new_after[i] > NEG / 2:
                 spread = math.radians(o.after_speed_deg_s) * max(t - self.after_t[i], 0.0)

@@ -177,6 +177,7 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     fpar[K.F_STILL_SIGMAS] = o.still_sigmas
     fpar[K.F_DELAY] = o.response_delay_s
     fpar[K.F_SETTLE] = o.settle_rate_hz
+    fpar[K.F_RETURN_TIME] = o.return_time_s
     layout = K.state_layout(ipar, o.joint)
     lay = np.array([layout[n] for n in ("rest", "after", "after_t", "after_level", "after_pose", "hist", "ctx",
                                         "tracks", "dofstats", "prev", "returning")], dtype=np.int64)

@@ -29,7 +29,7 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 (F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
  F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
  F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_DELAY, F_SETTLE,
- F_SIZE) = range(29)
+ F_RETURN_TIME, F_SIZE) = range(30)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
@@ -230,9 +230,9 @@ def _robust_group(fpar, ipar, fdat, x, group, var, top):
 
 
 @numba.njit(**_JIT)
-def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, hold, nvar, had_prev, top):
+def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, hold, nvar, had_prev, dt, top):
     """Evidence for returning to the rest posture: each DOF's offset from it shrinks by one common
-    fraction s ∈ [0, 1] since the previous frame (least squares), robust as every state."""
+    fraction s ∈ [0, e^(−dt / return_time)] since the previous frame (least squares)."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
     n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
     log_other = ipar[I_LOG_OTHER]
@@ -248,7 +248,7 @@ def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, hold, nvar, had_prev, t
             num += p * (x[d] - fdat[voff + i])
             den += p * p
         if den > 0.0:
-            s = min(max(num / den, 0.0), 1.0)
+            s = min(max(num / den, 0.0), math.exp(-dt / fpar[F_RETURN_TIME]))
     total = 0.0
     count = 0
     for i in range(n):
@@ -684,7 +684,7 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
                 sf[o] += e
                 z = _lae(z, sf[o])
         if sf[lay_ret + gi] > NEG * 0.5:
-            sf[lay_ret + gi] += _returning(fpar, ipar, fdat, sf, lay_prev, x, gi, hold, nvar, had_prev, top)
+            sf[lay_ret + gi] += _returning(fpar, ipar, fdat, sf, lay_prev, x, gi, hold, nvar, had_prev, dt, top)
             z = _lae(z, sf[lay_ret + gi])
     z = _lae(z, other)
     log_other = ipar[I_LOG_OTHER]

@@ -88,6 +88,7 @@ class TrackingOptions:
     rest_leave_rate_hz: float = 0.2  # rest → other motion, returning → other motion
     rest_enter_rate_hz: float = 1.0  # other motion → returning to the rest posture
     settle_rate_hz: float = 10.0  # returning → rest
+    return_time_s: float = 2.0  # returning means approaching: the offset shrinks at least as e^(−t / this)
     after_rate_hz: float = 3.0  # after a movement → returning to the rest posture
     after_speed_deg_s: float = 30.0  # the after state's end posture loosens at this speed
     # ----- decision and pruning
@@ -100,7 +101,8 @@ class TrackingOptions:
     cache_dir: Path | None = None
 
     def __post_init__(self) -> None:
-        positive = ("hold_tolerance_deg", "still_speed_deg_s", "still_sigmas", "settle_rate_hz", "epsilon_deg",
+        positive = ("hold_tolerance_deg", "still_speed_deg_s", "still_sigmas", "settle_rate_hz", "return_time_s",
+                    "epsilon_deg",
                     "onset_rate_hz", "after_rate_hz", "beam")
         for name in positive:
             v = getattr(self, name)
