@@ -68,11 +68,11 @@ class TrackingOptions:
     # starting movement and the rest it starts from are judged alike until the movement moves
     tracking_gain: float = 0.035  # a moving DOF's tracking error grows with its distance from the start …
     tracking_max_deg: float = 0.3  # … up to this (the robot's measured tracking error)
-    context_gain: float = 0.05  # held DOFs deflect by this × the RMS distance the primitive's DOFs moved
+    context_gain: float = 0.002  # held DOFs deflect by this × the RMS distance the primitive's DOFs moved
     still_speed_deg_s: float = 0.2  # a rest counts as held only while still: no DOF moving faster than …
     still_sigmas: float = 4.0  # … this many × (this speed × frame + noise) between frames
     rest_hold_s: float = 0.05  # a movement starts from a rest held this long (the body settles first) …
-    early_onset_factor: float = 0.0  # … an earlier start is a priori this much less likely (0: never)
+    early_onset_factor: float = 1e-3  # … an earlier start is a priori this much less likely (0: never)
     timing_jitter_s: float = 0.0  # timing uncertainty: σ grows with speed (0 for the robot's clock)
     response_delay_s: float = 0.001  # the body follows a movement's plan this much later (the robot's
     # servos; the end-timing optimum on the ares training set, seed 1); movements end on the plan's clock
@@ -87,7 +87,7 @@ class TrackingOptions:
     onset_rate_hz: float = 1.0  # rest → a movement (shared by the primitives of a rest group)
     rest_leave_rate_hz: float = 0.2  # rest → other motion, returning → other motion
     rest_enter_rate_hz: float = 1.0  # other motion → returning to the rest posture
-    settle_rate_hz: float = 10.0  # returning → rest
+    settle_rate_hz: float = 100.0  # returning → rest (once the body is there, at once)
     return_time_s: float = 2.0  # returning means approaching: the offset shrinks at least as e^(−t / this)
     after_rate_hz: float = 3.0  # after a movement → returning to the rest posture
     after_speed_deg_s: float = 30.0  # the after state's end posture loosens at this speed
