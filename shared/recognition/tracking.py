@@ -180,7 +180,7 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     fpar[K.F_RETURN_TIME] = o.return_time_s
     layout = K.state_layout(ipar, o.joint)
     lay = np.array([layout[n] for n in ("rest", "after", "after_t", "after_level", "after_pose", "hist", "ctx",
-                                        "tracks", "dofstats", "prev", "returning")], dtype=np.int64)
+                                        "tracks", "dofstats", "prev", "returning", "scratch")], dtype=np.int64)
     return PackedFilter(model, fpar, ipar, fdat.array(), layout, lay, np.asarray(columns, dtype=np.intp),
                         np.asarray(primitives, dtype=np.intp))
 

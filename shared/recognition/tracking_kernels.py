@@ -42,8 +42,8 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 
 # ---- sf scalars
 (S_T_PREV, S_HAVE_PREV, S_NOISE_VAR, S_NOISE_INIT, S_HIST_N, S_OTHER, S_FRAMES, S_SCALARS) = range(8)
-# ---- track record fields (then A, b, θ)
-(T_PRIM, T_T0, T_RHO, T_LOGW, T_C, T_LEVEL, TREC) = range(7)
+# ---- track record fields (then A, b, θ); T_LOGML caches the log marginal likelihood of its quadratic
+(T_PRIM, T_T0, T_RHO, T_LOGW, T_C, T_LEVEL, T_LOGML, TREC) = range(8)
 # ---- output columns per primitive (then the mixing parameters)
 (O_PROB, O_LLR, O_DECISION, O_PHASE, O_DURATION, OUT_FIXED) = range(6)
 
@@ -69,6 +69,8 @@ def state_layout(ipar: np.ndarray, joint: bool) -> dict[str, int]:
     for name, size in (("rest", g * slots), ("after", k), ("after_t", k), ("after_level", k),
                        ("after_pose", k * jmax), ("hist", 3 * b), ("ctx", nctx * levels * (2 + mmax)),
                        ("prev", b), ("returning", g),
+                       ("scratch", jmax * pmax + 3 * jmax + 2 * pmax + 3 + mmax + jmax + 1 + pmax * pmax + pmax
+                        + g * slots + g + 3 * k + cap + b),
                        ("tracks", cap * track_size(pmax)),
                        ("dofstats", cap * jmax * dof_stats_size(pmax) if not joint else 0)):
         out[name] = pos
@@ -285,7 +287,47 @@ def _log_still(fpar, ipar, sf, lay_prev, x, group, motion_var):
 
 
 @numba.njit(**_JIT)
-def _noise(fpar, ipar, sf, lay, x, dt):
+def _median(a):
+    """Median of a (reordered in place), as numpy's: the mean of the two middle values when even."""
+    n = a.shape[0]
+    half = n // 2
+    _select(a, half)
+    hi = a[half]
+    if n % 2 == 1:
+        return hi
+    lo = a[0]
+    for i in range(1, half):
+        if a[i] > lo:
+            lo = a[i]
+    return 0.5 * (lo + hi)
+
+
+@numba.njit(**_JIT)
+def _select(a, kth):
+    """Partial sort: a[kth] becomes the kth smallest, smaller ones before it (Hoare quickselect)."""
+    left, right = 0, a.shape[0] - 1
+    while left < right:
+        pivot = a[(left + right) // 2]
+        i, j = left, right
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if kth <= j:
+            right = j
+        elif kth >= i:
+            left = i
+        else:
+            return
+
+
+@numba.njit(**_JIT)
+def _noise(fpar, ipar, sf, lay, x, dt, scratch):
     """Joint-noise variance: fixed, or the running median-of-second-differences estimate."""
     if fpar[F_TOLERANCE] < 0.5:
         return 0.0
@@ -302,10 +344,10 @@ def _noise(fpar, ipar, sf, lay, x, dt):
     n = min(n + 1, 3)
     sf[S_HIST_N] = n
     if n == 3:
-        diff = np.empty(b)
+        diff = scratch[:b]
         for d in range(b):
             diff[d] = abs(sf[h + 2 * b + d] - 2.0 * sf[h + b + d] + sf[h + d])
-        med = np.median(diff)
+        med = _median(diff)
         v = (med / MEDIAN_ABS_TO_SIGMA) ** 2
         if sf[S_NOISE_INIT] < 0.5:
             sf[S_NOISE_VAR] = v
@@ -335,23 +377,10 @@ def _template_row(fdat, tab, g_points, j, width, phi, jd, out):
         out[c] = (1.0 - f) * fdat[r0 + c] + f * fdat[r1 + c]
 
 
-@numba.njit(**_JIT)
-def _track_total(ipar, sf, tr, dofstats, joint, pmax, l_buf, xbuf):
-    """log weight of a track: its θ-free part plus the log marginal likelihood of its quadratic(s)."""
-    prim = int(sf[tr + T_PRIM])
-    k = ipar[ipar[I_PRIM_BASE] + prim * PR_SIZE + PR_K]
-    p = k + 1
-    a_off = tr + TREC
-    b_off = a_off + pmax * pmax
-    if joint:
-        return sf[tr + T_LOGW] + _log_ml(sf, a_off, sf, b_off, sf[tr + T_C], p, pmax, l_buf, xbuf)
-    j = ipar[ipar[I_PRIM_BASE] + prim * PR_SIZE + PR_J]
-    total = sf[tr + T_LOGW]
-    ds = dof_stats_size(pmax)
-    for jd in range(j):
-        o = dofstats + jd * ds
-        total += _log_ml(sf, o, sf, o + pmax * pmax, sf[o + pmax * pmax + pmax], p, pmax, l_buf, xbuf)
-    return total
+@numba.njit(**_INLINE)
+def _track_total(sf, tr):
+    """log weight of a track: its θ-free part plus the (cached) log marginal likelihood."""
+    return sf[tr + T_LOGW] + sf[tr + T_LOGML]
 
 
 @numba.njit(**_JIT)
@@ -462,10 +491,17 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
             for a in range(p):
                 for b in range(a):
                     sf[o + b * pmax + a] = sf[o + a * pmax + b]
-    logdet = _cholesky_logdet_solve(sf, a_off, p, pmax, sf, b_off, l_buf, xbuf)
-    if logdet == logdet:
+    # one Cholesky per frame: the new estimate θ and the log marginal likelihood
+    logml = _log_ml(sf, a_off, sf, b_off, sf[tr + T_C], p, pmax, l_buf, xbuf)
+    if logml > NEG * 0.5:
         for c in range(p):
             sf[theta + c] = xbuf[c]
+    if not joint:
+        logml = 0.0
+        for jd in range(j):
+            o = dofstats + jd * ds
+            logml += _log_ml(sf, o, sf, o + pmax * pmax, sf[o + pmax * pmax + pmax], p, pmax, l_buf, xbuf)
+    sf[tr + T_LOGML] = logml
 
 
 @numba.njit(**_JIT)
@@ -532,17 +568,34 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     sf[S_T_PREV] = t
     sf[S_HAVE_PREV] = 1.0
     sf[S_FRAMES] += 1.0
-    nvar = _noise(fpar, ipar, sf, lay, x, dt)
+    # scratch: views of one part of the state, so a frame allocates nothing
+    base = lay[11]
+    scratch_j = sf[base: base + jmax * pmax]
+    base += jmax * pmax
+    scratch_r = sf[base: base + jmax]
+    scratch_w = sf[base + jmax: base + 2 * jmax]
+    scratch_g = sf[base + 2 * jmax: base + 3 * jmax]
+    base += 3 * jmax
+    scratch_row = sf[base: base + 2 * pmax + 3]
+    base += 2 * pmax + 3
+    top = sf[base: base + mmax + jmax + 1]
+    base += mmax + jmax + 1
+    l_buf = sf[base: base + pmax * pmax]
+    base += pmax * pmax
+    xbuf = sf[base: base + pmax]
+    base += pmax
+    prev_rest = sf[base: base + ng * slots]
+    base += ng * slots
+    prev_ret = sf[base: base + ng]
+    base += ng
+    prev_after = sf[base: base + k]
+    mass = sf[base + k: base + 2 * k]
+    best_f = sf[base + 2 * k: base + 3 * k]
+    base += 3 * k
+    totals = sf[base: base + cap]
+    base += cap
+    nvar = _noise(fpar, ipar, sf, lay, x, dt, sf[base: base + b_dofs])
     hold = fpar[F_HOLD_VAR] + nvar
-    # scratch
-    scratch_j = np.empty(jmax * pmax)
-    scratch_r = np.empty(jmax)
-    scratch_w = np.empty(jmax)
-    scratch_g = np.empty(jmax)
-    scratch_row = np.empty(2 * pmax + 3)
-    top = np.empty(mmax + jmax + 1)
-    l_buf = np.empty(pmax * pmax)
-    xbuf = np.empty(pmax)
     for i in range(ipar[I_NCTX] * levels):
         sf[lay_ctx + i * (2 + mmax)] = 0.0
     # ---- transition probabilities over dt (continuous time)
@@ -563,13 +616,10 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     held_frames = 0
     if moving:
         held_frames = min(max(int(math.ceil(fpar[F_REST_HOLD] / dt - 1e-9)), 0), slots - 1)
-    prev_rest = np.empty(ng * slots)
     for i in range(ng * slots):
         prev_rest[i] = sf[lay_rest + i]
-    prev_ret = np.empty(ng)
     for gi in range(ng):
         prev_ret[gi] = sf[lay_ret + gi]
-    prev_after = np.empty(k)
     for i in range(k):
         prev_after[i] = sf[lay_after + i]
     lp_ro = math.log(p_ro) if p_ro > 0.0 else NEG
@@ -625,7 +675,7 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         rho_hat = sf[tr + T_RHO] + sf[theta + kc]
         # a movement lasts until the first frame at or past its end (the controller's 'finished')
         if (t - sf[tr + T_T0] - dt) * math.exp(rho_hat) >= 1.0 + 1e-9:
-            w = _track_total(ipar, sf, tr, lay_dof + idx * dsize, joint, pmax, l_buf, xbuf)
+            w = _track_total(sf, tr)
             a = sf[lay_after + prim]
             if a <= NEG * 0.5 or w > a:
                 j, tab, g_points = ipar[rec + PR_J], ipar[rec + PR_TAB], ipar[rec + PR_G]
@@ -714,12 +764,11 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
             total += top[i]
         sf[lay_after + prim] = a + total
         z = _lae(z, sf[lay_after + prim])
-    totals = np.empty(si[0])
     for idx in range(si[0]):
         tr = lay_tracks + idx * tsize
         _update_track(fpar, ipar, fdat, sf, lay, tr, lay_dof + idx * dsize, x, t, nvar, hold, scratch_j,
                       scratch_r, scratch_w, scratch_g, scratch_row, top, l_buf, xbuf)
-        totals[idx] = _track_total(ipar, sf, tr, lay_dof + idx * dsize, joint, pmax, l_buf, xbuf)
+        totals[idx] = _track_total(sf, tr)
         z = _lae(z, totals[idx])
     # ---- normalize
     for i in range(ng * slots):
@@ -776,7 +825,7 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
                     _shift(sf, o, o + pmax * pmax, o + pmax * pmax + pmax, kc + 1, pmax, kc, delta)
     for d in range(b_dofs):
         sf[lay_prev + d] = x[d]
-    _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out)
+    _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, mass, best_f, out)
     return 0
 
 
@@ -791,7 +840,7 @@ def _shift(sf, a_off, b_off, c_off, p, pmax, axis, delta):
 
 
 @numba.njit(**_JIT)
-def _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out):
+def _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, mass, best, out):
     k, ng, slots, pmax, smax = ipar[I_K], ipar[I_G], ipar[I_SLOTS], ipar[I_PMAX], ipar[I_SMAX]
     tsize = track_size(pmax)
     lay_rest, lay_after, lay_tracks, lay_ret = lay[0], lay[1], lay[7], lay[10]
@@ -802,12 +851,13 @@ def _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out):
         none = _lae(none, sf[lay_ret + i])
     for i in range(k):
         none = _lae(none, sf[lay_after + i])
-    mass = np.full(k, NEG)
-    best = np.full(k, -1)
+    for i in range(k):
+        mass[i] = NEG
+        best[i] = -1.0
     for idx in range(si[0]):
         prim = int(sf[lay_tracks + idx * tsize + T_PRIM])
         mass[prim] = _lae(mass[prim], totals[idx])
-        if best[prim] < 0 or totals[idx] > totals[best[prim]]:
+        if best[prim] < 0 or totals[idx] > totals[int(best[prim])]:
             best[prim] = idx
     bias = ipar[I_BIAS]
     top, top_score = -1, NEG
@@ -832,7 +882,7 @@ def _outputs(fpar, ipar, fdat, sf, si, lay, t, totals, out):
             out[row + OUT_FIXED + c] = math.nan
         if best[i] < 0:
             continue
-        tr = lay_tracks + best[i] * tsize
+        tr = lay_tracks + int(best[i]) * tsize
         rec = ipar[I_PRIM_BASE] + i * PR_SIZE
         kc = ipar[rec + PR_K]
         theta = tr + TREC + pmax * pmax + pmax
