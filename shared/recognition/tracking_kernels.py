@@ -69,7 +69,7 @@ def state_layout(ipar: np.ndarray, joint: bool) -> dict[str, int]:
     for name, size in (("rest", g * slots), ("after", k), ("after_t", k), ("after_level", k),
                        ("after_pose", k * jmax), ("hist", 3 * b), ("ctx", nctx * levels * (2 + mmax)),
                        ("prev", b), ("returning", g),
-                       ("scratch", jmax * pmax + 3 * jmax + 2 * pmax + 3 + mmax + jmax + 1 + pmax * pmax + pmax
+                       ("scratch", jmax * pmax + 4 * jmax + 2 * pmax + 3 + mmax + jmax + 1 + pmax * pmax + pmax
                         + g * slots + g + 3 * k + cap + b),
                        ("tracks", cap * track_size(pmax)),
                        ("dofstats", cap * jmax * dof_stats_size(pmax) if not joint else 0)):
@@ -121,31 +121,37 @@ def _insert_top(top: np.ndarray, count: int, m: int, value: float) -> int:
 def _cholesky_logdet_solve(a: np.ndarray, ao: int, p: int, pmax: int, b: np.ndarray, bo: int,
                            l_buf: np.ndarray, x: np.ndarray) -> float:
     """Solve A x = b (A symmetric positive definite, stored p×p at a[ao], row stride pmax) into x;
-    returns log det A (or NaN if A is not positive definite)."""
+    returns log det A (or NaN if A is not positive definite). L's diagonal is stored as its
+    reciprocals, so the factorization and both solves divide only p times."""
+    prod = 1.0
     logdet = 0.0
     for i in range(p):
-        for j in range(i + 1):
+        for j in range(i):
             s = a[ao + i * pmax + j]
             for q in range(j):
                 s -= l_buf[i * pmax + q] * l_buf[j * pmax + q]
-            if i == j:
-                if s <= 0.0:
-                    return math.nan
-                r = math.sqrt(s)
-                l_buf[i * pmax + i] = r
-                logdet += 2.0 * math.log(r)
-            else:
-                l_buf[i * pmax + j] = s / l_buf[j * pmax + j]
-    for i in range(p):
+            l_buf[i * pmax + j] = s * l_buf[j * pmax + j]
+        s = a[ao + i * pmax + i]
+        for q in range(i):
+            s -= l_buf[i * pmax + q] * l_buf[i * pmax + q]
+        if s <= 0.0:
+            return math.nan
+        prod *= s
+        if prod > 1e150 or prod < 1e-150:  # keep the running product of the pivots in range
+            logdet += math.log(prod)
+            prod = 1.0
+        l_buf[i * pmax + i] = 1.0 / math.sqrt(s)
+    logdet += math.log(prod)
+    for i in range(p):  # L y = b
         s = b[bo + i]
         for q in range(i):
             s -= l_buf[i * pmax + q] * x[q]
-        x[i] = s / l_buf[i * pmax + i]
-    for i in range(p - 1, -1, -1):
+        x[i] = s * l_buf[i * pmax + i]
+    for i in range(p - 1, -1, -1):  # Lᵀ x = y
         s = x[i]
         for q in range(i + 1, p):
             s -= l_buf[q * pmax + i] * x[q]
-        x[i] = s / l_buf[i * pmax + i]
+        x[i] = s * l_buf[i * pmax + i]
     return logdet
 
 
@@ -385,11 +391,12 @@ def _track_total(sf, tr):
 
 @numba.njit(**_JIT)
 def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scratch_j, scratch_r,
-                  scratch_w, scratch_g, scratch_row, top, l_buf, xbuf):
+                  scratch_w, scratch_g, scratch_n, scratch_row, top, l_buf, xbuf):
     """Score the frame under one track: regression update of its quadratic (own DOFs), its held
     DOFs at its context level, outliers within the budget."""
     pmax = ipar[I_PMAX]
     mmax = ipar[I_MMAX]
+    jmax = ipar[I_JMAX]
     prim = int(sf[tr + T_PRIM])
     rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
     k, j, g_points, tab = ipar[rec + PR_K], ipar[rec + PR_J], ipar[rec + PR_G], ipar[rec + PR_TAB]
@@ -404,19 +411,35 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
     phi = (t - sf[tr + T_T0] - fpar[F_DELAY]) * rate  # where the body is on the plan
     theta = tr + TREC + pmax * pmax + pmax
     moved_sq = 0.0
+    # the phase grid rows around phi (constant, not moving, beyond the ends)
+    if phi <= 0.0 or phi >= 1.0:
+        r0 = tab + (0 if phi <= 0.0 else g_points - 1) * j * width
+        r1 = r0
+        f = 0.0
+        moving = 0.0
+    else:
+        pos = phi * (g_points - 1)
+        i0 = min(int(math.floor(pos)), g_points - 2)
+        f = pos - i0
+        r0 = tab + i0 * j * width
+        r1 = r0 + j * width
+        moving = 1.0
+    f0 = 1.0 - f
     for jd in range(j):
-        _template_row(fdat, tab, g_points, j, width, phi, jd, scratch_row)
-        mu = scratch_row[0]
-        dmu = scratch_row[k + 1]
-        resid = scratch_row[2 * k + 2]
+        a0 = r0 + jd * width
+        a1 = r1 + jd * width
+        mu = f0 * fdat[a0] + f * fdat[a1]
+        dmu = (f0 * fdat[a0 + k + 1] + f * fdat[a1 + k + 1]) * moving
+        resid = f0 * fdat[a0 + 2 * k + 2] + f * fdat[a1 + 2 * k + 2]
         q_hat = mu
         speed = dmu
         for c in range(k):
             th = sf[theta + c]
-            q_hat += scratch_row[1 + c] * th
-            speed += scratch_row[k + 2 + c] * th
-            scratch_j[jd * pmax + c] = scratch_row[1 + c]
-        scratch_j[jd * pmax + k] = phi * speed
+            bc = f0 * fdat[a0 + 1 + c] + f * fdat[a1 + 1 + c]
+            q_hat += bc * th
+            speed += (f0 * fdat[a0 + k + 2 + c] + f * fdat[a1 + k + 2 + c]) * moving * th
+            scratch_j[c * jmax + jd] = bc  # column-major: one regressor's values over the DOFs
+        scratch_j[k * jmax + jd] = phi * speed
         start = fdat[tab + jd * width]
         moved = q_hat - start
         moved_sq += moved * moved
@@ -429,10 +452,12 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
         r = x[d] - mu
         e = r
         for c in range(p):
-            e -= scratch_j[jd * pmax + c] * sf[theta + c]
+            e -= scratch_j[c * jmax + jd] * sf[theta + c]
         scratch_r[jd] = r
         scratch_w[jd] = 1.0 / var
-        scratch_g[jd] = _gauss(e, 0.0, var, fdat[log_other + d])
+        norm = -0.5 * (LOG_2PI + math.log(var)) - fdat[log_other + d]  # log N's constant − log p_other
+        scratch_g[jd] = -0.5 * e * e / var + norm
+        scratch_n[jd] = norm
     extra = fpar[F_CTX_GAIN] * math.sqrt(moved_sq / max(j, 1)) if tolerance else 0.0
     level = _context_level(extra, fpar[F_CTX_STEP], ipar[I_LEVELS])
     sf[tr + T_LEVEL] = level
@@ -456,41 +481,46 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
     a_off = tr + TREC
     b_off = a_off + pmax * pmax
     ds = dof_stats_size(pmax)
+    # outliers leave the regression (weight 0) and cost the floor; the others add their normalizer
+    cw = 0.0
     for jd in range(j):
         g = scratch_g[jd]
         if m > 0 and g < floor and floor - g >= threshold:
             logw += floor
-            continue
-        w = scratch_w[jd]
-        r = scratch_r[jd]
-        d = ipar[own + jd]
-        logw += 0.5 * (math.log(w) - LOG_2PI) - fdat[log_other + d]
-        row = jd * pmax
-        for a in range(p):
-            ja = w * scratch_j[row + a]
-            for b in range(a + 1):
-                sf[a_off + a * pmax + b] += ja * scratch_j[row + b]
-            sf[b_off + a] += ja * r
-        sf[tr + T_C] += w * r * r
-        if not joint:
-            o = dofstats + jd * ds
-            for a in range(p):
-                ja = w * scratch_j[row + a]
-                for b in range(a + 1):
-                    sf[o + a * pmax + b] += ja * scratch_j[row + b]
-                sf[o + pmax * pmax + a] += ja * r
-            sf[o + pmax * pmax + pmax] += w * r * r
+            scratch_w[jd] = 0.0
+        else:
+            logw += scratch_n[jd]
+            cw += scratch_w[jd] * scratch_r[jd] * scratch_r[jd]
+            scratch_r[jd] *= scratch_w[jd]  # from here on: w r
     sf[tr + T_LOGW] = logw
-    # keep A symmetric (the kernel accumulates the lower triangle)
-    for a in range(p):
-        for b in range(a):
-            sf[a_off + b * pmax + a] = sf[a_off + a * pmax + b]
+    sf[tr + T_C] += cw
+    for a in range(p):  # A += Jᵀ W J (both triangles), b += Jᵀ W r: dot products over the DOFs
+        ca = a * jmax
+        sb = 0.0
+        for jd in range(j):
+            sb += scratch_j[ca + jd] * scratch_r[jd]
+        sf[b_off + a] += sb
+        for b in range(a + 1):
+            cb = b * jmax
+            sa = 0.0
+            for jd in range(j):
+                sa += scratch_j[ca + jd] * scratch_w[jd] * scratch_j[cb + jd]
+            sf[a_off + a * pmax + b] += sa
+            if b != a:
+                sf[a_off + b * pmax + a] += sa
     if not joint:
         for jd in range(j):
+            w = scratch_w[jd]
+            if w == 0.0:
+                continue
             o = dofstats + jd * ds
+            wr = scratch_r[jd]
             for a in range(p):
-                for b in range(a):
-                    sf[o + b * pmax + a] = sf[o + a * pmax + b]
+                ja = scratch_j[a * jmax + jd]
+                for b in range(p):
+                    sf[o + a * pmax + b] += w * ja * scratch_j[b * jmax + jd]
+                sf[o + pmax * pmax + a] += ja * wr
+            sf[o + pmax * pmax + pmax] += wr * wr / w
     # one Cholesky per frame: the new estimate θ and the log marginal likelihood
     logml = _log_ml(sf, a_off, sf, b_off, sf[tr + T_C], p, pmax, l_buf, xbuf)
     if logml > NEG * 0.5:
@@ -575,7 +605,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     scratch_r = sf[base: base + jmax]
     scratch_w = sf[base + jmax: base + 2 * jmax]
     scratch_g = sf[base + 2 * jmax: base + 3 * jmax]
-    base += 3 * jmax
+    scratch_n = sf[base + 3 * jmax: base + 4 * jmax]
+    base += 4 * jmax
     scratch_row = sf[base: base + 2 * pmax + 3]
     base += 2 * pmax + 3
     top = sf[base: base + mmax + jmax + 1]
@@ -767,7 +798,7 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     for idx in range(si[0]):
         tr = lay_tracks + idx * tsize
         _update_track(fpar, ipar, fdat, sf, lay, tr, lay_dof + idx * dsize, x, t, nvar, hold, scratch_j,
-                      scratch_r, scratch_w, scratch_g, scratch_row, top, l_buf, xbuf)
+                      scratch_r, scratch_w, scratch_g, scratch_n, scratch_row, top, l_buf, xbuf)
         totals[idx] = _track_total(sf, tr)
         z = _lae(z, totals[idx])
     # ---- normalize
