@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -185,15 +185,28 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
                         np.asarray(primitives, dtype=np.intp))
 
 
-class TrackingStream:
-    """One stream's filter state (one buffer pair per filter)."""
+class FrameResult(NamedTuple):
+    """One frame's results (views of the stream's output buffer: copy them to keep them)."""
 
-    __slots__ = ("sf", "si", "owner")
+    probability: np.ndarray  # (k,)
+    log_likelihood_ratio: np.ndarray  # (k,)
+    decision: np.ndarray  # (k,) bool
+    phase: np.ndarray  # (k,)
+    duration: np.ndarray  # (k,) s, NaN below the mixing threshold
+    mixing: np.ndarray  # (k, S), NaN below the mixing threshold
+
+
+class TrackingStream:
+    """One stream's filter state (one buffer pair per filter) and its last frame's output."""
+
+    __slots__ = ("sf", "si", "owner", "out", "decision")
 
     def __init__(self, filters: Sequence[PackedFilter], owner: int) -> None:
         self.owner = owner
         self.sf = [np.zeros(f.layout["size"]) for f in filters]
         self.si = [np.zeros(1, dtype=np.int64) for _ in filters]
+        self.out = [np.zeros(len(f.primitives) * (K.OUT_FIXED + int(f.ipar[K.I_SMAX]))) for f in filters]
+        self.decision = np.zeros(sum(len(f.primitives) for f in filters), dtype=bool)
         self.reset(filters)
 
     def reset(self, filters: Sequence[PackedFilter]) -> None:
@@ -245,8 +258,14 @@ class TrackingRecognizer:
                         for m, members in zip(models, groups)]
         self.adverb_count = max(f.model.prims[0].templates.grid_adverbs.shape[1] for f in self.filters)
         self._smax = [int(f.ipar[K.I_SMAX]) for f in self.filters]
+        self._k = len(self.primitives)
+        self._width = K.OUT_FIXED + self._smax[0]
+        # push() calls the kernel directly when one filter sees the frame's columns as they come
+        self._fast = None
         self._identity = len(self.filters) == 1 and np.array_equal(self.filters[0].columns,
                                                                    np.arange(len(self.dof_names)))
+        if self._identity and self.options.argmax:
+            self._fast = self.filters[0]
 
     # ------------------------------------------------------------------ streams
     def new_stream(self) -> TrackingStream:
@@ -299,9 +318,40 @@ class TrackingRecognizer:
             out.hypotheses += counts
         return out
 
-    def push(self, state: TrackingStream, frame: np.ndarray, time: float):
-        """One frame: the same as ``batch`` of one row (a RecognizerOutput of length 1)."""
-        return self.batch(np.asarray(frame, dtype=np.float64)[None, :], np.array([float(time)]), state)
+    def push(self, state: TrackingStream, frame: np.ndarray, time: float) -> FrameResult:
+        """One frame (len(dof_names),) rad at ``time`` s, incrementally: the same results as ``batch``
+        (tested), as views of the stream's output buffer (valid until the next push)."""
+        if self._fast is not None and state.owner == id(self):
+            f = self._fast
+            try:
+                status = K.step(f.fpar, f.ipar, f.fdat, state.sf[0], state.si[0], f.lay, frame, time, state.out[0])
+            except TypeError:  # not a contiguous float64 vector of the right type: the checked path
+                status = None
+            if status is not None and status != 0:
+                self._raise(status, frame, time, state)
+            if status == 0:
+                o = state.out[0].reshape(self._k, self._width)
+                np.greater(o[:, K.O_DECISION], 0.5, out=state.decision)
+                return FrameResult(o[:, K.O_PROB], o[:, K.O_LLR], state.decision, o[:, K.O_PHASE],
+                                   o[:, K.O_DURATION], o[:, K.OUT_FIXED:])
+        return self._push_checked(state, frame, time)
+
+    def _raise(self, status: int, frame: np.ndarray, time: float, state: TrackingStream) -> None:
+        from shared.recognition.classifier import RecognitionInputError
+
+        if status == -2:
+            raise RecognitionInputError(f"frame must have shape ({len(self.dof_names)},) for the DOFs "
+                                        f"{list(self.dof_names)[:4]}…, got {np.shape(frame)}")
+        if status == -1:
+            raise RecognitionInputError(f"time {time} is not finite or earlier than the stream's last frame "
+                                        f"({state.sf[0][K.S_T_PREV]} s)")
+        d = -3 - status
+        raise RecognitionInputError(f"frame has a non-finite value ({frame[d]}) in column {d} ({self.dof_names[d]})")
+
+    def _push_checked(self, state: TrackingStream, frame: np.ndarray, time: float) -> FrameResult:
+        out = self.batch(np.asarray(frame, dtype=np.float64).reshape(1, -1), np.array([float(time)]), state)
+        return FrameResult(out.probability[0], out.log_likelihood_ratio[0], out.decision[0], out.phase[0],
+                           out.duration[0], out.mixing[0])
 
 
 def _replace(options: TrackingOptions, **changes) -> TrackingOptions:

@@ -582,7 +582,8 @@ def _remove_track(sf, si, lay_tracks, lay_dof, idx, tsize, dsize):
 @numba.njit(**_JIT)
 def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     """One frame x (B,) at time t (s) of one stream; writes out (k, OUT_FIXED + SMAX).
-    Returns 0, or −1 when t is earlier than the previous frame (nothing changed)."""
+    Returns 0; or, changing nothing: −1 when t is earlier than the previous frame (or not finite),
+    −2 when x has the wrong length, −3 − d when x[d] is not finite."""
     b_dofs, k, ng, pmax, jmax = ipar[I_B], ipar[I_K], ipar[I_G], ipar[I_PMAX], ipar[I_JMAX]
     cap, slots, smax, levels, mmax = ipar[I_CAP], ipar[I_SLOTS], ipar[I_SMAX], ipar[I_LEVELS], ipar[I_MMAX]
     joint = fpar[F_JOINT] > 0.5
@@ -591,7 +592,12 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     lay_ret = lay[10]
     tsize = track_size(pmax)
     dsize = 0 if joint else jmax * dof_stats_size(pmax)
-    if sf[S_HAVE_PREV] > 0.5 and t < sf[S_T_PREV]:
+    if x.shape[0] != b_dofs:
+        return -2
+    for d in range(b_dofs):
+        if not math.isfinite(x[d]):
+            return -3 - d
+    if not math.isfinite(t) or (sf[S_HAVE_PREV] > 0.5 and t < sf[S_T_PREV]):
         return -1
     had_prev = sf[S_HAVE_PREV] > 0.5
     dt = t - sf[S_T_PREV] if had_prev else 0.0
