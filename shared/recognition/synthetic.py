@@ -5,9 +5,14 @@ Usage::
 
     prim = synthetic_primitive("strike", dofs=12, seed=3)
     frames = performance(prim, adverbs=[0.42, 0.0, 1.4], frames=80)  # (80, 12)
+    q, t, labels = body_stream(prims, [Step("hold", 0.5), Step("move", 0.4, 0, (0.56, 0.16, 1.47)),
+                                       Step("goto", 0.6), Step("hold", 0.5)])   # whole-body frames
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -98,3 +103,68 @@ def realistic_stream(primitive: Primitive, frames: int, *, seed: int = 0, rate_h
         last = move[-1]
         total += len(move) + (len(chunks[-2]) if len(chunks) > 1 else 0)
     return np.vstack(chunks)[:frames], np.concatenate(truth)[:frames]
+
+
+@dataclass(frozen=True)
+class Step:
+    """One piece of a whole-body stream: a primitive's movement, a hold, a move to a posture."""
+
+    kind: str  # "move" (primitive at adverbs over duration), "hold", "goto" (min-jerk to a posture), "reverse"
+    seconds: float
+    primitive: int = -1  # index into the primitives (move, reverse)
+    adverbs: tuple[float, ...] = ()
+    phase: float = 1.0  # move: stop at this phase (a held mid-movement posture follows with "hold")
+    target: tuple[float, ...] | None = None  # goto: full Ares joint vector (None: the guard)
+
+
+def body_stream(primitives: Sequence[Primitive], steps: Sequence[Step], *, rate_hz: float = 100.0,
+                guard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whole-body frames (T, 132) in Ares DOF order, times (T,) and labels (T,) (primitive index, −1
+    none) of a scripted stream, kinematic: the body is the guard posture but for the moving
+    primitive's DOFs, whose plan is clipped into the joint limits as the robot's commands are.
+    A move's frames are labelled from its first frame (the guard) to the first frame at or past
+    its end, as the controller's events label them."""
+    from shared import ares
+    from shared.control.posture import Posture
+    from shared.robot import Robot
+
+    limits = Robot.load().limits
+    q = (Posture.load().vector(ares.DOF_NAMES) if guard is None else np.asarray(guard, dtype=np.float64)).copy()
+    guard_q = q.copy()
+    index = {d: i for i, d in enumerate(ares.DOF_NAMES)}
+    dt = 1.0 / rate_hz
+    frames, labels = [q.copy()], [-1]
+    for step in steps:
+        n = max(int(round(step.seconds * rate_hz)), 1)
+        if step.kind == "hold":
+            frames += [q.copy() for _ in range(n)]
+            labels += [-1] * n
+        elif step.kind == "goto":
+            start = q.copy()
+            end = guard_q if step.target is None else np.asarray(step.target, dtype=np.float64)
+            for i in range(1, n + 1):
+                u = i / n
+                q = start + (end - start) * (10 * u**3 - 15 * u**4 + 6 * u**5)
+                frames.append(q.copy())
+                labels.append(-1)
+        elif step.kind in ("move", "reverse"):
+            p = primitives[step.primitive]
+            cols = np.array([index[d] for d in p.dofs])
+            last = int(np.ceil(step.seconds * step.phase * rate_hz - 1e-9))
+            phases = np.minimum(np.arange(1, last + 1) * dt / step.seconds, step.phase)
+            if step.kind == "reverse":
+                phases = step.phase - phases
+            plan = np.clip(p.trajectory(np.asarray(step.adverbs, dtype=np.float64), phases),
+                           limits[cols, 0], limits[cols, 1])
+            label = step.primitive if step.kind == "move" else -1
+            if step.kind == "move":
+                labels[-1] = label  # the movement's first frame is the guard it starts from
+            for row in plan:
+                q = q.copy()
+                q[cols] = row
+                frames.append(q)
+                labels.append(label)
+        else:
+            raise ValueError(f"unknown step kind {step.kind!r}")
+    times = np.arange(len(frames)) * dt
+    return np.array(frames), times, np.array(labels)

@@ -241,6 +241,8 @@ class TrackingRecognizer:
         self.primitives = tuple(p.name for p in primitives)
         if len(set(self.primitives)) != len(self.primitives):
             raise ValueError(f"primitive names must be unique, got {self.primitives}")
+        if self.options.bias and len(self.options.bias) != len(primitives):
+            raise ValueError(f"bias needs one value per primitive ({len(primitives)}), got {len(self.options.bias)}")
         groups = [list(range(len(primitives)))] if self.options.argmax else [[i] for i in range(len(primitives))]
         models = []
         for members in groups:
