@@ -131,7 +131,7 @@ class ReferenceTracker:
         c2 = self.o.still_sigmas**2
         return -sum(max(0.0, 0.5 * ((x[d] - self.x_prev[d]) ** 2 / var - c2)) for d in dofs)
 
-    def returning_evidence(self, x: np.ndarray, group, hold: float, dt: float) -> float:
+    def returning_evidence(self, x: np.ndarray, group, nvar: float, dt: float) -> float:
         """Returning to the rest posture: each DOF's offset from it shrinks by the same fraction
         s ∈ [0, e^(−dt / return_time)] since the previous frame (s fitted by least squares); the
         offset's tracking tolerance grows like a moving DOF's."""
@@ -144,10 +144,9 @@ class ReferenceTracker:
             den = float(prev @ prev)
             s_max = math.exp(-dt / self.o.return_time_s)
             s = min(max(float(prev @ off) / den, 0.0), s_max) if den > 0.0 else 0.0
-        nvar = hold - self.hold_var()
         g = []
         for i, d in enumerate(group.dofs):
-            var = hold + s * s * nvar
+            var = self.held(d, nvar) + s * s * float(self.m.body.noise_gain[d]) ** 2 * nvar
             if self.o.tolerance:
                 var += min(self.o.tracking_gain * abs(off[i]), math.radians(self.o.tracking_max_deg)) ** 2
             g.append(self.gauss(off[i], s * prev[i], var, self.m.log_other[d]))
@@ -169,7 +168,7 @@ class ReferenceTracker:
             return 0.0
         if self.o.noise_deg is not None:
             return math.radians(self.o.noise_deg) ** 2
-        self.hist = (self.hist + [x.copy()])[-3:]
+        self.hist = (self.hist + [x[: self.m.body.joints].copy()])[-3:]
         if len(self.hist) == 3:
             med = float(np.median(np.abs(self.hist[2] - 2 * self.hist[1] + self.hist[0])))
             v = (med / MEDIAN_ABS_TO_SIGMA) ** 2
@@ -179,8 +178,9 @@ class ReferenceTracker:
                 self.noise_var += min(1.0, dt / NOISE_TIME_S) * (v - self.noise_var)
         return min(self.noise_var, math.radians(NOISE_MAX_DEG) ** 2)
 
-    def hold_var(self) -> float:
-        return math.radians(self.o.hold_tolerance_deg if self.o.tolerance else self.o.epsilon_deg) ** 2
+    def held(self, d: int, nvar: float) -> float:
+        """Variance of column d held at rest: its hold variance plus the joint noise it sees."""
+        return float(self.m.body.hold_var[d]) + float(self.m.body.noise_gain[d]) ** 2 * nvar
 
     @staticmethod
     def template(pm, phi: float) -> np.ndarray:
@@ -227,16 +227,14 @@ class ReferenceTracker:
         p_or = -math.expm1(-o.rest_enter_rate_hz * dt)  # other → returning
         p_ao = -math.expm1(-o.after_rate_hz * dt)  # after → returning
         lg = lambda v: math.log(v) if v > 0 else NEG  # noqa: E731
-        hold = self.hold_var() + nvar
-        rest_e = [self.robust([self.gauss(x[d], v, hold, m.log_other[d]) for d, v in zip(g.dofs, g.values)])
-                  for g in groups]
+        rest_e = [self.robust([self.gauss(x[d], v, self.held(d, nvar), m.log_other[d])
+                               for d, v in zip(g.dofs, g.values)]) for g in groups]
         ctx_cache: dict = {}
 
         def ctx(i: int, level: int) -> list[float]:
             """Primitive i's held DOFs' evidence at a context level, one value per DOF."""
             if (i, level) not in ctx_cache:
-                var = hold + context_extra(level) ** 2
-                ctx_cache[i, level] = [self.gauss(x[d], v, var, m.log_other[d])
+                ctx_cache[i, level] = [self.gauss(x[d], v, self.held(d, nvar) + context_extra(level) ** 2, m.log_other[d])
                                        for d, v in zip(m.body.context[i], m.body.context_values[i])]
             return ctx_cache[i, level]
 
@@ -245,15 +243,16 @@ class ReferenceTracker:
         prev_ret = list(self.returning)
         moving = dt > 0
         ng = len(groups)
-        held_frames = min(max(int(math.ceil(o.rest_hold_s / dt - 1e-9)), 0), REST_SLOTS - 1) if moving else 0
+        hold_frames = min(max(int(math.ceil(o.rest_hold_s / dt - 1e-9)), 0), REST_SLOTS - 1) if moving else 0
         new_rest, new_ret = [], []
         for gi in range(ng):
             old = prev_rest[gi]
             slots = [NEG] * REST_SLOTS
             ret = prev_ret[gi]
+            held_frames = hold_frames if groups[gi].held else 0  # people do not hold still first
             if moving:  # a still frame ages every rest slot by a frame (held from held_frames on);
                 # motion sends the rest back to its first slot
-                still = self.log_still(x, groups[gi].dofs, dt, nvar)
+                still = self.log_still(x, groups[gi].dofs, dt, nvar) if groups[gi].held else 0.0
                 moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
                 first = REST_SLOTS - 1 if held_frames == 0 else 0
                 for i, w in enumerate(old):
@@ -314,13 +313,13 @@ class ReferenceTracker:
         for gi in range(ng):
             new_rest[gi] = [w + rest_e[gi] if w > NEG / 2 else NEG for w in new_rest[gi]]
             if new_ret[gi] > NEG / 2:
-                new_ret[gi] += self.returning_evidence(x, groups[gi], hold, dt)
+                new_ret[gi] += self.returning_evidence(x, groups[gi], nvar, dt)
         for i in range(self.k):
             if new_after[i] > NEG / 2:
                 spread = math.radians(o.after_speed_deg_s) * max(t - self.after_t[i], 0.0)
-                var = hold + spread**2
                 new_after[i] += self.robust(ctx(i, self.after_level[i]) + [
-                    self.gauss(x[d], mu, var, m.log_other[d]) for d, mu in zip(m.body.own[i], self.after_pose[i])])
+                    self.gauss(x[d], mu, self.held(d, nvar) + (spread * float(m.body.noise_gain[d])) ** 2, m.log_other[d])
+                    for d, mu in zip(m.body.own[i], self.after_pose[i])])
         for tr in self.tracks:
             self.update_track(tr, x, t, nvar, ctx)
         # ---- normalize, prune, move linearization points
@@ -351,7 +350,6 @@ class ReferenceTracker:
         ch = self.template(pm, phi)
         own = m.body.own[tr.prim]
         start = pm.templates.table[0, :, 0]
-        hold = self.hold_var() + nvar
         rows = []  # per own DOF: regressors, residual, weight, predicted evidence
         moved_sq = 0.0
         for jd, d in enumerate(own):
@@ -359,15 +357,18 @@ class ReferenceTracker:
             speed = dmu + float(dbasis @ tr.theta[:k])  # dq/dφ at the current estimate
             J = np.concatenate([basis, [phi * speed]])
             q_hat = mu + float(basis @ tr.theta[:k])
-            var = hold
             moved_sq += (q_hat - start[jd]) ** 2
-            if o.tolerance:
-                var += min(o.tracking_gain * abs(q_hat - start[jd]), math.radians(o.tracking_max_deg)) ** 2
-                var += (o.timing_jitter_s * rate * speed) ** 2 + resid
+            if pm.people:  # the data's own tolerance (in resid), and the joint noise as it reaches the feature
+                var = resid + float(m.body.noise_gain[d]) ** 2 * nvar
+            else:
+                var = self.held(d, nvar)
+                if o.tolerance:
+                    var += min(o.tracking_gain * abs(q_hat - start[jd]), math.radians(o.tracking_max_deg)) ** 2
+                    var += (o.timing_jitter_s * rate * speed) ** 2 + resid
             r = x[d] - mu
             e = r - float(J @ tr.theta)  # the outlier test: this DOF against the current estimate
             rows.append((J, r, 1.0 / var, self.gauss(e, 0.0, var, m.log_other[d])))
-        extra = o.context_gain * math.sqrt(moved_sq / max(len(own), 1)) if o.tolerance else 0.0
+        extra = o.context_gain * math.sqrt(moved_sq / max(len(own), 1)) if o.tolerance and not pm.people else 0.0
         tr.level_ctx = context_level(extra)
         held = ctx(tr.prim, tr.level_ctx)
         # This frame's outliers: the DOFs (own or held) furthest below the floor, within the budget.

@@ -108,10 +108,12 @@ class Templates:
         return int(self.table.nbytes + self.grid_coeffs.nbytes + self.grid_adverbs.nbytes)
 
 
-def cache_key(primitive: Primitive, limits: np.ndarray, settings: TemplateSettings) -> str:
+def cache_key(primitive: Primitive, limits: np.ndarray, settings: TemplateSettings, view=None) -> str:
     blob = json.dumps({"format": TEMPLATE_FORMAT, "primitive": primitive.content_hash,
                        "limits": np.round(np.asarray(limits, dtype=np.float64), 12).tolist(),
-                       "settings": settings.as_dict()}, sort_keys=True)
+                       "settings": settings.as_dict(),
+                       "features": None if view is None else [view.arm.side, np.round(view.arm.offsets, 12).tolist()]},
+                      sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -124,11 +126,14 @@ def _box(primitive: Primitive) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _trajectories(primitive: Primitive, points: np.ndarray, phases: np.ndarray,
-                  limits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Clipped angles (M, G, j) and their phase derivatives (zero where clipped) at adverb points."""
+                  limits: np.ndarray, view=None) -> tuple[np.ndarray, np.ndarray]:
+    """Clipped angles (M, G, j) and their phase derivatives (zero where clipped) at adverb points;
+    with a feature ``view``, the arm features (M, G, 4) and theirs instead."""
     k = primitive.rbf_count
     basis = rbf.basis_matrix(phases, k)
     rate = (rbf.basis_matrix(phases + _FD_STEP, k) - rbf.basis_matrix(phases - _FD_STEP, k)) / (2 * _FD_STEP)
+    if view is not None:
+        return _feature_trajectories(primitive, points, phases, limits, view)
     q = np.empty((len(points), len(phases), len(primitive.dofs)))
     dq = np.empty_like(q)
     for i, a in enumerate(points):
@@ -139,8 +144,54 @@ def _trajectories(primitive: Primitive, points: np.ndarray, phases: np.ndarray,
     return q, dq
 
 
-def build_templates(primitive: Primitive, limits: np.ndarray, settings: TemplateSettings) -> Templates:
-    """Sample the mixture space, take its principal components, tabulate them (no cache)."""
+def _feature_trajectories(primitive: Primitive, points: np.ndarray, phases: np.ndarray, limits: np.ndarray,
+                          view, exemplar: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Arm features (M, G, 4) of the clipped angles and their phase derivatives (central differences)."""
+    k = primitive.rbf_count
+    grids = [rbf.basis_matrix(np.clip(phases + s, 0.0, 1.0), k) for s in (0.0, -_FD_STEP, _FD_STEP)]
+    step = np.minimum(phases + _FD_STEP, 1.0) - np.maximum(phases - _FD_STEP, 0.0)
+    f = np.empty((len(points), len(phases), 4))
+    df = np.empty_like(f)
+    for i, a in enumerate(points):
+        coeffs = primitive.coefficient_array[exemplar] if exemplar is not None else primitive.variation(a)[0]
+        out = [view.arm(np.clip(g @ coeffs.T, limits[:, 0], limits[:, 1])[:, view.order]) for g in grids]
+        f[i] = out[0]
+        df[i] = (out[2] - out[1]) / step[:, None]
+    return f, df
+
+
+def _leave_one_out_variance(primitive: Primitive, phases: np.ndarray, limits: np.ndarray, view) -> np.ndarray:
+    """(G, 4) mean squared error of predicting each exemplar's features from the others' mixture
+    space (at its adverbs): how far a new performer can be from the mixture space."""
+    from shared.interpolation import InterpolationError, OutOfRangeError
+
+    errors = []
+    for i in range(len(primitive.exemplars)):
+        rest = [e for j, e in enumerate(primitive.exemplars) if j != i]
+        if len(rest) < 2:
+            continue
+        try:
+            others = primitive.model_copy(update={"exemplars": rest})
+            others.__dict__.pop("interpolator", None)
+            others.__dict__.pop("coefficient_array", None)
+            others.__dict__.pop("exemplar_adverbs", None)
+            others.__dict__.pop("durations", None)
+            pred, _ = _feature_trajectories(others, primitive.exemplar_adverbs[i:i + 1], phases, limits, view)
+        except (InterpolationError, OutOfRangeError, ValueError):
+            continue  # an exemplar outside the others' span (or a duplicate point): not predictable
+        own, _ = _feature_trajectories(primitive, primitive.exemplar_adverbs[i:i + 1], phases, limits, view,
+                                       exemplar=i)
+        errors.append((pred[0] - own[0]) ** 2)
+    if not errors:
+        return np.zeros((len(phases), 4))
+    return np.mean(errors, axis=0)
+
+
+def build_templates(primitive: Primitive, limits: np.ndarray, settings: TemplateSettings,
+                    view=None) -> Templates:
+    """Sample the mixture space, take its principal components, tabulate them (no cache). With a
+    feature ``view`` (a primitive performed by people) the space is of arm features, and the
+    residual variance also holds the leave-one-exemplar-out error and the features' noise floor."""
     t0 = time.perf_counter()
     limits = np.asarray(limits, dtype=np.float64)
     j = len(primitive.dofs)
@@ -154,8 +205,9 @@ def build_templates(primitive: Primitive, limits: np.ndarray, settings: Template
     drawn = rng.uniform(lo, hi, size=(max(settings.samples - len(exemplars), 0), lo.shape[0]))
     points = np.vstack([exemplars, drawn])
     phases = np.linspace(0.0, 1.0, settings.phase_points)
-    q, dq = _trajectories(primitive, points, phases, limits)
+    q, dq = _trajectories(primitive, points, phases, limits, view)
     m = len(points)
+    j = q.shape[2]
     flat, dflat = q.reshape(m, -1), dq.reshape(m, -1)
     mean, dmean = flat.mean(axis=0), dflat.mean(axis=0)
     u, s, vt = np.linalg.svd(flat - mean, full_matrices=False)
@@ -176,13 +228,19 @@ def build_templates(primitive: Primitive, limits: np.ndarray, settings: Template
     table[:, :, keep + 1] = dmean.reshape(g, j)
     table[:, :, keep + 2: 2 * keep + 2] = dcomps.reshape(keep, g, j).transpose(1, 2, 0)
     table[:, :, 2 * keep + 2] = resid_var.reshape(g, j)
+    if view is not None:
+        from shared.recognition.body import FEATURE_FLOOR
+
+        table[:, :, 2 * keep + 2] += _leave_one_out_variance(primitive, phases, limits, view)
+        table[:, :, 2 * keep + 2] += np.square(FEATURE_FLOOR)
     # Recovery grid over the varying adverbs (degenerate ones at their fixed value).
     axes = [np.linspace(lo[a], hi[a], settings.grid) if a in set(active.tolist()) else np.array([lo[a]])
             for a in range(lo.shape[0])]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, lo.shape[0])
-    gq, _ = _trajectories(primitive, grid, phases, limits)
+    gq, _ = _trajectories(primitive, grid, phases, limits, view)
     grid_coeffs = (gq.reshape(len(grid), -1) - mean) @ comps.T
-    return Templates(primitive=primitive.name, dofs=list(primitive.dofs), key=cache_key(primitive, limits, settings),
+    dofs = list(primitive.dofs) if view is None else [f"{primitive.name}:{n}" for n in view.arm.names]
+    return Templates(primitive=primitive.name, dofs=dofs, key=cache_key(primitive, limits, settings, view),
                      table=np.ascontiguousarray(table), prior_var=(s[:keep] ** 2) / m,
                      grid_adverbs=grid, grid_coeffs=np.ascontiguousarray(grid_coeffs),
                      durations=np.array([primitive.durations.min(), primitive.durations.max()]),
@@ -191,17 +249,17 @@ def build_templates(primitive: Primitive, limits: np.ndarray, settings: Template
 
 
 def load_or_build(primitive: Primitive, limits: np.ndarray, settings: TemplateSettings = TemplateSettings(),
-                  cache_dir: Path | None = None) -> Templates:
+                  cache_dir: Path | None = None, view=None) -> Templates:
     """Templates from the cache if a valid file exists, else built and saved."""
     cache_dir = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE_DIR
-    key = cache_key(primitive, limits, settings)
+    key = cache_key(primitive, limits, settings, view)
     path = cache_dir / f"{primitive.name}-templates-{key[:20]}.npz"
     if path.exists():
         try:
             return _load(path, key, primitive)
         except Exception as exc:  # a corrupt or foreign file is rebuilt, never trusted
             log.warning("template cache %s unusable (%s); rebuilding", path, exc)
-    tpl = build_templates(primitive, limits, settings)
+    tpl = build_templates(primitive, limits, settings, view)
     try:
         _save(path, tpl)
     except OSError as exc:
@@ -223,8 +281,8 @@ def _save(path: Path, tpl: Templates) -> None:
 def _load(path: Path, key: str, primitive: Primitive) -> Templates:
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
-        if meta["key"] != key or meta["dofs"] != list(primitive.dofs):
-            raise ValueError("cache key or DOF list does not match")
+        if meta["key"] != key:
+            raise ValueError("cache key does not match")
         tpl = Templates(primitive=meta["primitive"], dofs=meta["dofs"], key=key,
                         table=np.ascontiguousarray(z["table"], dtype=np.float64),
                         prior_var=z["prior_var"].astype(np.float64), grid_adverbs=z["grid_adverbs"].astype(np.float64),
@@ -232,6 +290,6 @@ def _load(path: Path, key: str, primitive: Primitive) -> Templates:
                         durations=z["durations"].astype(np.float64), explained=float(meta["explained"]),
                         build_s=float(meta["build_s"]))
     k = tpl.components
-    if tpl.table.ndim != 3 or tpl.table.shape[1:] != (len(primitive.dofs), 2 * k + 3) or tpl.grid_coeffs.shape[1] != k:
+    if tpl.table.ndim != 3 or tpl.table.shape[1:] != (len(tpl.dofs), 2 * k + 3) or tpl.grid_coeffs.shape[1] != k:
         raise ValueError("array shapes do not match")
     return tpl

@@ -62,7 +62,8 @@ class _Arrays:
 
 @dataclass
 class PackedFilter:
-    """One filter's static arrays for the kernel."""
+    """One filter's static arrays for the kernel; ``columns`` picks its body model's inputs from the
+    recognizer's frames (the body model turns them into its columns: joints, then features)."""
 
     model: StaticModel
     fpar: np.ndarray
@@ -94,6 +95,8 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     if bias.shape != (k,):
         raise ValueError(f"bias needs one value per primitive ({k}), got {len(o.bias)}")
     bias_off = fdat.add(bias)
+    hold_off = fdat.add(body.hold_var)
+    gain_off = fdat.add(body.noise_gain)
     prim_base = idx.add(np.zeros(k * K.PR_SIZE))
     group_base = idx.add(np.zeros(len(body.groups) * K.GR_SIZE))
     prim_rec = np.zeros((k, K.PR_SIZE), dtype=np.int64)
@@ -122,12 +125,14 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
         prim_rec[i, K.PR_S] = tpl.grid_adverbs.shape[1]
         prim_rec[i, K.PR_RATE] = fdat.add([pm.rate_lo, pm.rate_hi])
         prim_rec[i, K.PR_CTX_SET] = ctx_sets[key]
+        prim_rec[i, K.PR_PEOPLE] = 1 if pm.people else 0
     group_rec = np.zeros((len(body.groups), K.GR_SIZE), dtype=np.int64)
     for gi, g in enumerate(body.groups):
         group_rec[gi, K.GR_DOFS] = idx.add(g.dofs)
         group_rec[gi, K.GR_LEN] = len(g.dofs)
         group_rec[gi, K.GR_VAL] = fdat.add(g.values)
         group_rec[gi, K.GR_NPRIM] = sum(1 for x in body.group if x == gi)
+        group_rec[gi, K.GR_HELD] = 1 if g.held else 0
     ipar = idx.array()
     ipar[prim_base: prim_base + prim_rec.size] = prim_rec.ravel()
     ipar[group_base: group_base + group_rec.size] = group_rec.ravel()
@@ -146,6 +151,9 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     ipar[K.I_LOG_OTHER] = log_other_off
     ipar[K.I_BIAS] = bias_off
     ipar[K.I_PRIM_BASE] = prim_base
+    ipar[K.I_HOLD_VAR] = hold_off
+    ipar[K.I_NOISE_GAIN] = gain_off
+    ipar[K.I_JOINTS] = body.joints
     ipar[K.I_GROUP_BASE] = group_base
     fpar = np.zeros(K.F_SIZE)
     eps = math.radians(o.hold_tolerance_deg if o.tolerance else o.epsilon_deg)
@@ -252,11 +260,11 @@ class TrackingRecognizer:
             models.append(StaticModel.build([primitives[i] for i in members], opts))
         names: dict[str, None] = {}
         for m in models:
-            for d in m.body.dof_names:
+            for d in m.body.inputs:
                 names.setdefault(d)
         self.dof_names = tuple(names)
         index = {d: i for i, d in enumerate(self.dof_names)}
-        self.filters = [pack(m, [index[d] for d in m.body.dof_names], members)
+        self.filters = [pack(m, [index[d] for d in m.body.inputs], members)
                         for m, members in zip(models, groups)]
         self.adverb_count = max(f.model.prims[0].templates.grid_adverbs.shape[1] for f in self.filters)
         self._smax = [int(f.ipar[K.I_SMAX]) for f in self.filters]
@@ -264,8 +272,8 @@ class TrackingRecognizer:
         self._width = K.OUT_FIXED + self._smax[0]
         # push() calls the kernel directly when one filter sees the frame's columns as they come
         self._fast = None
-        self._identity = len(self.filters) == 1 and np.array_equal(self.filters[0].columns,
-                                                                   np.arange(len(self.dof_names)))
+        self._identity = (len(self.filters) == 1 and np.array_equal(self.filters[0].columns, np.arange(len(self.dof_names)))
+                          and all(v is None for v in self.filters[0].model.body.views))
         if self._identity and self.options.argmax:
             self._fast = self.filters[0]
 
@@ -298,7 +306,7 @@ class TrackingRecognizer:
 
                 raise RecognitionInputError(f"times must not go back: frame 0 at {t[0]} s, the stream is at "
                                             f"{sf[K.S_T_PREV]} s")
-            cols = arr if self._identity else np.ascontiguousarray(arr[:, f.columns])
+            cols = arr if self._identity else np.ascontiguousarray(f.model.body.frame_columns(arr[:, f.columns]))
             width = K.OUT_FIXED + smax
             res = np.empty((n, len(f.primitives) * width))
             counts = np.zeros(n, dtype=np.int64)

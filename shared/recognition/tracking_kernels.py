@@ -33,12 +33,12 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
- I_BIAS, I_PRIM_BASE, I_GROUP_BASE, I_HEADER) = range(17)
+ I_BIAS, I_PRIM_BASE, I_GROUP_BASE, I_HOLD_VAR, I_NOISE_GAIN, I_JOINTS, I_HEADER) = range(20)
 # ---- per-primitive record in ipar
 (PR_OWN, PR_J, PR_CTX, PR_CTX_LEN, PR_CTX_VAL, PR_GROUP, PR_K, PR_G, PR_TAB, PR_LAM, PR_GRID_N, PR_GRID_C,
- PR_GRID_A, PR_S, PR_RATE, PR_CTX_SET, PR_SIZE) = range(17)
+ PR_GRID_A, PR_S, PR_RATE, PR_CTX_SET, PR_PEOPLE, PR_SIZE) = range(18)
 # ---- per-group record in ipar
-(GR_DOFS, GR_LEN, GR_VAL, GR_NPRIM, GR_SIZE) = range(5)
+(GR_DOFS, GR_LEN, GR_VAL, GR_NPRIM, GR_HELD, GR_SIZE) = range(6)
 
 # ---- sf scalars
 (S_T_PREV, S_HAVE_PREV, S_NOISE_VAR, S_NOISE_INIT, S_HIST_N, S_OTHER, S_FRAMES, S_SCALARS) = range(8)
@@ -169,6 +169,13 @@ def _log_ml(a: np.ndarray, ao: int, b: np.ndarray, bo: int, c: float, p: int, pm
 
 
 @numba.njit(**_INLINE)
+def _held(ipar, fdat, d, nvar):
+    """Variance of column d held at rest: its hold variance plus the joint noise it sees."""
+    g = fdat[ipar[I_NOISE_GAIN] + d]
+    return fdat[ipar[I_HOLD_VAR] + d] + g * g * nvar
+
+
+@numba.njit(**_INLINE)
 def _context_level(extra: float, step: float, levels: int) -> int:
     if extra < step / math.sqrt(2.0):
         return 0
@@ -185,7 +192,7 @@ def _context_extra(level: int, step: float) -> float:
 
 # ------------------------------------------------------------------------------ the frame
 @numba.njit(**_JIT)
-def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
+def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, nvar):
     """(Σ evidence, offset of its top-m excesses, their count) of a primitive's held DOFs at a
     context level, computed once per frame and context set (cached in sf)."""
     mmax = ipar[I_MMAX]
@@ -196,7 +203,7 @@ def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
     if sf[base] != 0.0:  # done this frame; sf[base] = 1 + count
         return sf[base + 1], base + 2, int(sf[base]) - 1
     log_other = ipar[I_LOG_OTHER]
-    var = hold + _context_extra(level, fpar[F_CTX_STEP]) ** 2
+    extra2 = _context_extra(level, fpar[F_CTX_STEP]) ** 2
     floor = fpar[F_LOG_FLOOR]
     n = ipar[rec + PR_CTX_LEN]
     off, voff = ipar[rec + PR_CTX], ipar[rec + PR_CTX_VAL]
@@ -207,7 +214,7 @@ def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
     top = sf[base + 2: base + 2 + mmax]
     for i in range(n):
         d = ipar[off + i]
-        g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
+        g = _gauss(x[d], fdat[voff + i], _held(ipar, fdat, d, nvar) + extra2, fdat[log_other + d])
         total += g
         if g < floor:
             count = _insert_top(top, count, m, floor - g)
@@ -217,7 +224,7 @@ def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, hold):
 
 
 @numba.njit(**_JIT)
-def _robust_group(fpar, ipar, fdat, x, group, var, top):
+def _robust_group(fpar, ipar, fdat, x, group, nvar, top):
     """Σ evidence of a rest group's DOFs at their posture, the worst (within the budget) floored."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
     n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
@@ -228,7 +235,7 @@ def _robust_group(fpar, ipar, fdat, x, group, var, top):
     count = 0
     for i in range(n):
         d = ipar[off + i]
-        g = _gauss(x[d], fdat[voff + i], var, fdat[log_other + d])
+        g = _gauss(x[d], fdat[voff + i], _held(ipar, fdat, d, nvar), fdat[log_other + d])
         total += g
         if g < floor:
             count = _insert_top(top, count, m, floor - g)
@@ -238,7 +245,7 @@ def _robust_group(fpar, ipar, fdat, x, group, var, top):
 
 
 @numba.njit(**_JIT)
-def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, hold, nvar, had_prev, dt, top):
+def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, nvar, had_prev, dt, top):
     """Evidence for returning to the rest posture: each DOF's offset from it shrinks by one common
     fraction s ∈ [0, e^(−dt / return_time)] since the previous frame (least squares)."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
@@ -263,7 +270,8 @@ def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, hold, nvar, had_prev, d
         d = ipar[off + i]
         o = x[d] - fdat[voff + i]
         p = (sf[lay_prev + d] - fdat[voff + i]) if had_prev else 0.0
-        var = hold + s * s * nvar
+        gn = fdat[ipar[I_NOISE_GAIN] + d]
+        var = _held(ipar, fdat, d, nvar) + s * s * gn * gn * nvar
         if tolerance:
             grow = min(fpar[F_GAIN] * abs(o), fpar[F_TRACK_MAX])
             var += grow * grow
@@ -339,7 +347,7 @@ def _noise(fpar, ipar, sf, lay, x, dt, scratch):
         return 0.0
     if fpar[F_NOISE_FIXED] >= 0.0:
         return fpar[F_NOISE_FIXED]
-    b = ipar[I_B]
+    b = ipar[I_JOINTS]
     h = lay[5]
     n = int(sf[S_HIST_N])
     # shift the 3-frame history and append x
@@ -390,7 +398,7 @@ def _track_total(sf, tr):
 
 
 @numba.njit(**_JIT)
-def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scratch_j, scratch_r,
+def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, scratch_j, scratch_r,
                   scratch_w, scratch_g, scratch_n, scratch_row, top, l_buf, xbuf):
     """Score the frame under one track: regression update of its quadratic (own DOFs), its held
     DOFs at its context level, outliers within the budget."""
@@ -401,6 +409,7 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
     rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
     k, j, g_points, tab = ipar[rec + PR_K], ipar[rec + PR_J], ipar[rec + PR_G], ipar[rec + PR_TAB]
     own = ipar[rec + PR_OWN]
+    people = ipar[rec + PR_PEOPLE] == 1
     p = k + 1
     width = 2 * k + 3
     joint = fpar[F_JOINT] > 0.5
@@ -443,12 +452,16 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
         start = fdat[tab + jd * width]
         moved = q_hat - start
         moved_sq += moved * moved
-        var = hold
-        if tolerance:
-            grow = min(fpar[F_GAIN] * abs(moved), fpar[F_TRACK_MAX])
-            jit = fpar[F_JITTER] * rate * speed
-            var += grow * grow + jit * jit + resid
         d = ipar[own + jd]
+        if people:  # the data's own tolerance (in resid), and the joint noise as it reaches the feature
+            gn = fdat[ipar[I_NOISE_GAIN] + d]
+            var = resid + gn * gn * nvar
+        else:
+            var = _held(ipar, fdat, d, nvar)
+            if tolerance:
+                grow = min(fpar[F_GAIN] * abs(moved), fpar[F_TRACK_MAX])
+                jit = fpar[F_JITTER] * rate * speed
+                var += grow * grow + jit * jit + resid
         r = x[d] - mu
         e = r
         for c in range(p):
@@ -458,10 +471,10 @@ def _update_track(fpar, ipar, fdat, sf, lay, tr, dofstats, x, t, nvar, hold, scr
         norm = -0.5 * (LOG_2PI + math.log(var)) - fdat[log_other + d]  # log N's constant − log p_other
         scratch_g[jd] = -0.5 * e * e / var + norm
         scratch_n[jd] = norm
-    extra = fpar[F_CTX_GAIN] * math.sqrt(moved_sq / max(j, 1)) if tolerance else 0.0
+    extra = fpar[F_CTX_GAIN] * math.sqrt(moved_sq / max(j, 1)) if tolerance and not people else 0.0
     level = _context_level(extra, fpar[F_CTX_STEP], ipar[I_LEVELS])
     sf[tr + T_LEVEL] = level
-    ctx_total, ctx_top, ctx_count = _context(fpar, ipar, fdat, sf, lay[6], x, prim, level, hold)
+    ctx_total, ctx_top, ctx_count = _context(fpar, ipar, fdat, sf, lay[6], x, prim, level, nvar)
     # Outliers: the largest excesses below the floor among own DOFs and held DOFs, within the budget.
     m = min(int(fpar[F_OUT_FRAC] * (j + ipar[rec + PR_CTX_LEN])) if tolerance else 0, mmax)
     count = 0
@@ -632,7 +645,6 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     totals = sf[base: base + cap]
     base += cap
     nvar = _noise(fpar, ipar, sf, lay, x, dt, sf[base: base + b_dofs])
-    hold = fpar[F_HOLD_VAR] + nvar
     for i in range(ipar[I_NCTX] * levels):
         sf[lay_ctx + i * (2 + mmax)] = 0.0
     # ---- transition probabilities over dt (continuous time)
@@ -666,6 +678,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     for gi in range(ng):
         if not moving:
             continue
+        group_held = ipar[ipar[I_GROUP_BASE] + gi * GR_SIZE + GR_HELD] == 1
+        held_here = held_frames if group_held else 0  # people do not hold still first
         total = NEG
         for i in range(slots):
             total = _lae(total, prev_rest[gi * slots + i])
@@ -674,18 +688,18 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         # a still frame ages every rest slot by a frame (held from held_frames on); motion
         # sends the rest back to its first slot
         still = 0.0
-        if had_prev:
+        if had_prev and group_held:
             still = _log_still(fpar, ipar, sf, lay_prev, x, gi, (fpar[F_STILL_SPEED] * dt) ** 2 + 2.0 * nvar)
         moved = math.log(-math.expm1(still)) if still < 0.0 else NEG
         for i in range(slots):
             sf[lay_rest + gi * slots + i] = NEG
-        first = lay_rest + gi * slots + (slots - 1 if held_frames == 0 else 0)
+        first = lay_rest + gi * slots + (slots - 1 if held_here == 0 else 0)
         for i in range(slots):
             w = prev_rest[gi * slots + i]
             if w <= NEG * 0.5:
                 continue
             age = min(i + 1, slots - 1)
-            if age >= held_frames:
+            if age >= held_here:
                 age = slots - 1
             o = lay_rest + gi * slots + age
             sf[o] = _lae(sf[o], w - r_rest * dt + still)
@@ -764,14 +778,14 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     # ---- emissions
     z = NEG
     for gi in range(ng):
-        e = _robust_group(fpar, ipar, fdat, x, gi, hold, top)
+        e = _robust_group(fpar, ipar, fdat, x, gi, nvar, top)
         for i in range(slots):
             o = lay_rest + gi * slots + i
             if sf[o] > NEG * 0.5:
                 sf[o] += e
                 z = _lae(z, sf[o])
         if sf[lay_ret + gi] > NEG * 0.5:
-            sf[lay_ret + gi] += _returning(fpar, ipar, fdat, sf, lay_prev, x, gi, hold, nvar, had_prev, dt, top)
+            sf[lay_ret + gi] += _returning(fpar, ipar, fdat, sf, lay_prev, x, gi, nvar, had_prev, dt, top)
             z = _lae(z, sf[lay_ret + gi])
     z = _lae(z, other)
     log_other = ipar[I_LOG_OTHER]
@@ -783,9 +797,8 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         rec = ipar[I_PRIM_BASE] + prim * PR_SIZE
         j, own = ipar[rec + PR_J], ipar[rec + PR_OWN]
         spread = fpar[F_AFTER_SPEED] * max(t - sf[lay_after_t + prim], 0.0)
-        var = hold + spread * spread
         ctx_total, ctx_top, ctx_count = _context(fpar, ipar, fdat, sf, lay_ctx, x, prim,
-                                                 int(sf[lay_after_lv + prim]), hold)
+                                                 int(sf[lay_after_lv + prim]), nvar)
         m = min(int(fpar[F_OUT_FRAC] * (j + ipar[rec + PR_CTX_LEN])) if fpar[F_TOLERANCE] > 0.5 else 0, mmax)
         count = 0
         for i in range(ctx_count):
@@ -793,7 +806,9 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         total = ctx_total
         for jd in range(j):
             d = ipar[own + jd]
-            g = _gauss(x[d], sf[lay_pose + prim * jmax + jd], var, fdat[log_other + d])
+            gn = fdat[ipar[I_NOISE_GAIN] + d] * spread
+            g = _gauss(x[d], sf[lay_pose + prim * jmax + jd], _held(ipar, fdat, d, nvar) + gn * gn,
+                       fdat[log_other + d])
             total += g
             if g < floor:
                 count = _insert_top(top, count, m, floor - g)
@@ -803,7 +818,7 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         z = _lae(z, sf[lay_after + prim])
     for idx in range(si[0]):
         tr = lay_tracks + idx * tsize
-        _update_track(fpar, ipar, fdat, sf, lay, tr, lay_dof + idx * dsize, x, t, nvar, hold, scratch_j,
+        _update_track(fpar, ipar, fdat, sf, lay, tr, lay_dof + idx * dsize, x, t, nvar, scratch_j,
                       scratch_r, scratch_w, scratch_g, scratch_n, scratch_row, top, l_buf, xbuf)
         totals[idx] = _track_total(sf, tr)
         z = _lae(z, totals[idx])

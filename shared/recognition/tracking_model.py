@@ -153,6 +153,7 @@ class PrimitiveModel:
     templates: Templates
     rate_lo: float  # log-rate prior range, log(1 / duration_s)
     rate_hi: float
+    people: bool = False  # fitted from motion capture: seen through features, its tolerance from the data
 
 
 @dataclass
@@ -162,17 +163,22 @@ class StaticModel:
     body: BodyModel
     options: TrackingOptions
     prims: list[PrimitiveModel]
-    log_other: np.ndarray  # (B,) log density of each body DOF under 'other motion'
-    limits: np.ndarray  # (B, 2)
+    log_other: np.ndarray  # (B,) log density of each column under 'other motion'
+    limits: np.ndarray  # (J, 2) of the joint columns
 
     @classmethod
     def build(cls, primitives: list[Primitive], options: TrackingOptions) -> StaticModel:
-        body = BodyModel.build(primitives, whole_body=options.whole_body)
-        limits = body.limits()
-        span = np.maximum(limits[:, 1] - limits[:, 0], math.radians(1.0))
+        hold = math.radians(options.hold_tolerance_deg if options.tolerance else options.epsilon_deg) ** 2
+        body = BodyModel.build(primitives, whole_body=options.whole_body, hold_var=hold)
+        from shared.robot import Robot
+        from shared import ares
+
+        limits_all = Robot.load().limits
+        full = {d: i for i, d in enumerate(ares.DOF_NAMES)}
         prims = []
-        for p, own in zip(primitives, body.own):
-            tpl = load_or_build(p, limits[own], options.templates, options.cache_dir)
+        for p, view in zip(primitives, body.views):
+            lim = limits_all[[full[d] for d in p.dofs]]
+            tpl = load_or_build(p, lim, options.templates, options.cache_dir, view)
             d_lo, d_hi = (float(x) for x in tpl.durations)
             if options.timing:
                 d_lo, d_hi = d_lo * (1.0 - options.duration_slack), d_hi * (1.0 + options.duration_slack)
@@ -180,5 +186,6 @@ class StaticModel:
                 d_lo, d_hi = d_lo * options.free_duration_factor[0], d_hi * options.free_duration_factor[1]
             if d_lo <= 0:
                 raise ValueError(f"{p.name}: duration range must stay positive (duration_slack too large)")
-            prims.append(PrimitiveModel(p, tpl, rate_lo=math.log(1.0 / d_hi), rate_hi=math.log(1.0 / d_lo)))
-        return cls(body=body, options=options, prims=prims, log_other=-np.log(span), limits=limits)
+            prims.append(PrimitiveModel(p, tpl, rate_lo=math.log(1.0 / d_hi), rate_hi=math.log(1.0 / d_lo),
+                                        people=view is not None))
+        return cls(body=body, options=options, prims=prims, log_other=body.log_other, limits=body.limits())
