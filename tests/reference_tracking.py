@@ -278,6 +278,10 @@ class ReferenceTracker:
             pm = m.prims[tr.prim]
             s = pm.templates.components
             rho_hat = tr.rho + tr.theta[s]
+            margin = math.log(1.0 + o.duration_limit)
+            if not pm.rate_lo - margin <= rho_hat <= pm.rate_hi + margin:
+                continue  # a duration far outside the primitive's: not this movement
+
             # A movement lasts until the first frame at or past its end (the controller's 'finished').
             if (t - tr.t0 - dt) * math.exp(rho_hat) >= 1.0 + 1e-9:
                 i, w = tr.prim, tr.total()

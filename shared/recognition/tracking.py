@@ -186,6 +186,7 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     fpar[K.F_DELAY] = o.response_delay_s
     fpar[K.F_SETTLE] = o.settle_rate_hz
     fpar[K.F_RETURN_TIME] = o.return_time_s
+    fpar[K.F_RATE_MARGIN] = math.log(1.0 + o.duration_limit)
     layout = K.state_layout(ipar, o.joint)
     lay = np.array([layout[n] for n in ("rest", "after", "after_t", "after_level", "after_pose", "hist", "ctx",
                                         "tracks", "dofstats", "prev", "returning", "scratch")], dtype=np.int64)

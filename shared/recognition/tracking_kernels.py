@@ -29,7 +29,7 @@ MEDIAN_ABS_TO_SIGMA = 0.6744897501960817 * math.sqrt(6.0)
 (F_HOLD_VAR, F_GAIN, F_TRACK_MAX, F_CTX_GAIN, F_JITTER, F_LOG_FLOOR, F_OUT_FRAC, F_ONSET, F_RO, F_OR, F_AO,
  F_AFTER_SPEED, F_BEAM, F_LOG_EARLY, F_REST_HOLD, F_NOISE_FIXED, F_TOLERANCE, F_JOINT, F_REST, F_CTX_STEP,
  F_RATE_HOP, F_MIX_MIN, F_NOISE_TIME, F_NOISE_MAX_VAR, F_STILL_SPEED, F_STILL_SIGMAS, F_DELAY, F_SETTLE,
- F_RETURN_TIME, F_SIZE) = range(30)
+ F_RETURN_TIME, F_RATE_MARGIN, F_SIZE) = range(31)
 
 # ---- ipar header
 (I_B, I_K, I_G, I_PMAX, I_JMAX, I_CAP, I_SLOTS, I_SMAX, I_LEVELS, I_MMAX, I_MAXTRACKS, I_NCTX, I_LOG_OTHER,
@@ -724,6 +724,10 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
         kc = ipar[rec + PR_K]
         theta = tr + TREC + pmax * pmax + pmax
         rho_hat = sf[tr + T_RHO] + sf[theta + kc]
+        rate_off = ipar[rec + PR_RATE]
+        if rho_hat < fdat[rate_off] - fpar[F_RATE_MARGIN] or rho_hat > fdat[rate_off + 1] + fpar[F_RATE_MARGIN]:
+            _remove_track(sf, si, lay_tracks, lay_dof, idx, tsize, dsize)  # a duration far outside the primitive's
+            continue
         # a movement lasts until the first frame at or past its end (the controller's 'finished')
         if (t - sf[tr + T_T0] - dt) * math.exp(rho_hat) >= 1.0 + 1e-9:
             w = _track_total(sf, tr)

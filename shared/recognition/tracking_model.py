@@ -81,7 +81,8 @@ class TrackingOptions:
     outlier_fraction: float = 0.05  # … for at most this share of the DOFs a state scores in one frame
     epsilon_deg: float = 0.75  # the tolerance when ``tolerance`` is off (§V-B)
     # ----- timing
-    duration_slack: float = 0.0  # widen the exemplars' duration range by this fraction each way
+    duration_slack: float = 0.0  # widen the exemplars' duration range by this fraction each way (prior) …
+    duration_limit: float = 0.25  # … and drop a track whose estimated duration leaves it by more than this
     free_duration_factor: tuple[float, float] = (1.0 / 3.0, 10.0)  # timing off: [D_min / 3, 10 D_max]
     # ----- transition rates (per second) between the filter's states
     onset_rate_hz: float = 1.0  # rest → a movement (shared by the primitives of a rest group)
@@ -108,7 +109,8 @@ class TrackingOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("tracking_gain", "tracking_max_deg", "context_gain", "rest_hold_s", "response_delay_s", "timing_jitter_s", "rest_leave_rate_hz", "rest_enter_rate_hz", "after_speed_deg_s",
+        for name in ("tracking_gain", "tracking_max_deg", "context_gain", "rest_hold_s", "response_delay_s",
+                     "duration_limit", "timing_jitter_s", "rest_leave_rate_hz", "rest_enter_rate_hz", "after_speed_deg_s",
                      "duration_slack"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
