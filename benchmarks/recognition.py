@@ -1,4 +1,6 @@
-"""Benchmark of the §V classifier: µs per frame (batch) over n × j, per incremental call, table build.
+"""Benchmark of the recognizers: the §V classifier (µs per frame over n × j, per incremental call,
+table build) and the default ``tracking`` model (µs per primitive-frame, incremental, with and
+without noise, and what each improvement costs).
 
 Streams are realistic: performances of a synthetic j-DOF primitive at random adverbs and
 durations with transitions, interleaved with other primitives' movements (``frames_per_stream``
@@ -26,8 +28,18 @@ Keys of the JSON object (the last line printed):
 * ``targets``; ``met`` (wall clock) and ``met_cpu`` (CPU time): n=2,j=12 ≤ 1 µs per frame,
   incremental ≤ 3 µs per call, table build ≤ 5 s, and ``linear_in_n_j``: µs per variable never
   rises with n or j (within 10 %).
+* ``tracking``: the default model over the five authored primitives on a whole-body kinematic
+  stream (``shared.recognition.synthetic.body_stream``: random instances at random adverbs and
+  durations, rests at the guard, returns; ``stream_frames`` frames at 100 Hz): per
+  ``"noise=0"`` / ``"noise=1"`` (degrees of Gaussian joint noise) ``incremental_us_per_primitive_frame``
+  (wall) and ``incremental_cpu_us_per_primitive_frame`` (one ``push`` per frame from Python, divided by
+  the five primitives), ``batch_cpu_us_per_frame`` (all five) and ``hypotheses_per_frame`` (tracks
+  followed, the cost driver); ``template_build_s`` (the jab's templates, no cache);
+  ``without_cpu_us_per_primitive_frame``: the incremental CPU cost with each improvement switched
+  off in turn (noise 0), to show what each costs; ``targets`` (≤ 5 µs per primitive-frame without
+  noise, ≤ 20 at 1°) and ``met`` (on the wall figures).
 * ``quick``: true for ``--quick`` (n ∈ {1, 2}, j ∈ {3, 12}, 1,000 frames, one repeat, one table
-  build: a smoke test).
+  build, a 600-frame tracking stream: a smoke test).
 
 Run: ``.venv/bin/python benchmarks/recognition.py [--quick]``
 """
@@ -51,6 +63,7 @@ from shared.primitive import Primitive  # noqa: E402
 from shared.recognition import Classifier, SamplingSettings  # noqa: E402
 from shared.recognition.synthetic import realistic_stream, synthetic_primitive  # noqa: E402
 from shared.recognition.tables import build_tables  # noqa: E402
+from shared.recognition.synthetic import Step, body_stream, random_adverbs  # noqa: E402
 
 NS = (1, 2, 4, 8)
 JS = (3, 6, 12, 24)
@@ -147,6 +160,8 @@ def main(argv: list[str] | None = None) -> dict:
         real["jab_n=2_us_per_frame"] = round(wall_s / len(frames) * 1e6, 4)
         real["jab_n=2_cpu_us_per_frame"] = round(cpu_s / len(frames) * 1e6, 4)
 
+    tracking = tracking_figures(600 if args.quick else 6000, min(repeats, 3), cache)
+
     result = {
         "benchmark": "recognition",
         "frames_per_stream": frames_per_stream,
@@ -180,9 +195,75 @@ def main(argv: list[str] | None = None) -> dict:
             "table_build_s": build_s <= TARGETS["table_build_s"],
             "linear_in_n_j": sublinear,  # cost per variable never rises: at most linear in n·j
         },
+        "tracking": tracking,
         "quick": args.quick,
     }
     return result
+
+
+TRACKING_TARGETS = {"noise=0": 5.0, "noise=1": 20.0}
+
+
+def tracking_figures(frames: int, repeats: int, cache: Path) -> dict:
+    """The tracking model's costs on a whole-body stream of the five authored primitives."""
+    from shared import ares
+    from shared.recognition.recognizer import select_columns
+    from shared.recognition.templates import TemplateSettings, build_templates
+    from shared.recognition.tracking import TrackingRecognizer
+    from shared.recognition.tracking_model import IMPROVEMENTS
+    from shared.robot import Robot
+
+    names = ("jab", "hook", "elbow", "shield", "uppercut")
+    prims = [Primitive.load(REPO / "models" / "primitives" / f"{n}.json") for n in names]
+    rng = np.random.default_rng(17)
+    steps = [Step("hold", 0.5)]
+    while sum(st.seconds for st in steps) * 100.0 < frames:
+        i = int(rng.integers(len(prims)))
+        p = prims[i]
+        steps += [Step("move", float(rng.uniform(p.durations.min(), p.durations.max())), i,
+                       tuple(random_adverbs(p, rng))),
+                  Step("goto", float(rng.uniform(0.5, 1.0))), Step("hold", float(rng.uniform(0.1, 1.0)))]
+    q, t, _ = body_stream(prims, steps)
+    q, t = q[:frames], t[:frames]
+
+    def cost(rec, x) -> tuple[float, float]:
+        rows = list(x)
+
+        def pushes() -> None:
+            state = rec.new_stream()
+            push = rec.push
+            for row, ti in zip(rows, t):
+                push(state, row, ti)
+
+        wall, cpu = timed(pushes, repeats)
+        return wall / len(rows) * 1e6 / len(names), cpu / len(rows) * 1e6 / len(names)
+
+    out: dict = {"stream_frames": int(len(t))}
+    rec = TrackingRecognizer(prims, cache_dir=cache)
+    cols = select_columns(rec.dof_names, ares.DOF_NAMES)
+    met = {}
+    for label, noise in (("noise=0", 0.0), ("noise=1", 1.0)):
+        x = np.ascontiguousarray((q + np.radians(noise) * np.random.default_rng(3).standard_normal(q.shape))[:, cols])
+        wall, cpu = cost(rec, x)
+        batch_wall, batch_cpu = timed(lambda: rec.batch(x, t), repeats)
+        out[label] = {"incremental_us_per_primitive_frame": round(wall, 3),
+                      "incremental_cpu_us_per_primitive_frame": round(cpu, 3),
+                      "batch_cpu_us_per_frame": round(batch_cpu / len(t) * 1e6, 3),
+                      "hypotheses_per_frame": round(float(rec.batch(x, t).hypotheses.mean()), 2)}
+        met[label] = wall <= TRACKING_TARGETS[label]
+    x = np.ascontiguousarray(q[:, cols])
+    without = {}
+    for name in IMPROVEMENTS:
+        other = TrackingRecognizer(prims, cache_dir=cache, **{name: False})
+        xo = np.ascontiguousarray(q[:, select_columns(other.dof_names, ares.DOF_NAMES)])
+        without[name] = round(cost(other, xo)[1], 3)
+    limits = Robot.load().limits[select_columns(prims[0].dofs, ares.DOF_NAMES)]
+    t0 = time.perf_counter()
+    build_templates(prims[0], limits, TemplateSettings())
+    out.update({"template_build_s": round(time.perf_counter() - t0, 3),
+                "without_cpu_us_per_primitive_frame": without, "targets": TRACKING_TARGETS, "met": met})
+    del x
+    return out
 
 
 if __name__ == "__main__":
