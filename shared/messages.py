@@ -96,6 +96,11 @@ class RecognitionResult(Message):
     phase: FiniteFloat = Field(description="estimated normalized time in [0, 1] of the latest frame")
     n: int = Field(ge=1, description="time points in the window")
     frames: int = Field(ge=0, description="frames of the stream seen so far (window filled when >= n)")
+    mixing: list[FiniteFloat] | None = Field(
+        default=None, description="estimated mixing parameters (the primitive's adverbs, in its order), when "
+                                  "the model estimates them and the primitive is probable enough")
+    duration_s: FiniteFloat | None = Field(default=None, gt=0,
+                                           description="estimated duration of the movement, s (as mixing)")
 
 
 class DecisionEvent(Message):
