@@ -136,25 +136,13 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
     ipar = idx.array()
     ipar[prim_base: prim_base + prim_rec.size] = prim_rec.ravel()
     ipar[group_base: group_base + group_rec.size] = group_rec.ravel()
-    ipar[K.I_B] = len(body.dof_names)
-    ipar[K.I_K] = k
-    ipar[K.I_G] = len(body.groups)
-    ipar[K.I_PMAX] = pmax
-    ipar[K.I_JMAX] = jmax
-    ipar[K.I_CAP] = cap
-    ipar[K.I_SLOTS] = REST_SLOTS
-    ipar[K.I_SMAX] = smax
-    ipar[K.I_LEVELS] = CONTEXT_LEVELS
-    ipar[K.I_MMAX] = mmax
-    ipar[K.I_MAXTRACKS] = o.max_tracks
-    ipar[K.I_NCTX] = len(ctx_sets)
-    ipar[K.I_LOG_OTHER] = log_other_off
-    ipar[K.I_BIAS] = bias_off
-    ipar[K.I_PRIM_BASE] = prim_base
-    ipar[K.I_HOLD_VAR] = hold_off
-    ipar[K.I_NOISE_GAIN] = gain_off
-    ipar[K.I_JOINTS] = body.joints
-    ipar[K.I_GROUP_BASE] = group_base
+    for field, value in ((K.I_B, len(body.dof_names)), (K.I_K, k), (K.I_G, len(body.groups)), (K.I_PMAX, pmax),
+                         (K.I_JMAX, jmax), (K.I_CAP, cap), (K.I_SLOTS, REST_SLOTS), (K.I_SMAX, smax),
+                         (K.I_LEVELS, CONTEXT_LEVELS), (K.I_MMAX, mmax), (K.I_MAXTRACKS, o.max_tracks),
+                         (K.I_NCTX, len(ctx_sets)), (K.I_LOG_OTHER, log_other_off), (K.I_BIAS, bias_off),
+                         (K.I_PRIM_BASE, prim_base), (K.I_GROUP_BASE, group_base), (K.I_HOLD_VAR, hold_off),
+                         (K.I_NOISE_GAIN, gain_off), (K.I_JOINTS, body.joints)):
+        ipar[field] = value
     fpar = np.zeros(K.F_SIZE)
     eps = math.radians(o.hold_tolerance_deg if o.tolerance else o.epsilon_deg)
     fpar[K.F_HOLD_VAR] = eps * eps

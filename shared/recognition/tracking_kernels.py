@@ -224,18 +224,30 @@ def _context(fpar, ipar, fdat, sf, lay_ctx, x, prim, level, nvar):
 
 
 @numba.njit(**_JIT)
-def _robust_group(fpar, ipar, fdat, x, group, nvar, top):
-    """Σ evidence of a rest group's DOFs at their posture, the worst (within the budget) floored."""
+def _group_evidence(fpar, ipar, fdat, sf, lay_prev, x, group, nvar, s, returning, top):
+    """Σ evidence of a rest group's DOFs, the worst (within the budget) floored: at their posture
+    (rest), or (``returning``) each offset from it the previous frame's shrunk by the fraction s."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
     n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
     log_other = ipar[I_LOG_OTHER]
     floor = fpar[F_LOG_FLOOR]
-    m = min(int(fpar[F_OUT_FRAC] * n) if fpar[F_TOLERANCE] > 0.5 else 0, ipar[I_MMAX])
+    tolerance = fpar[F_TOLERANCE] > 0.5
+    m = min(int(fpar[F_OUT_FRAC] * n) if tolerance else 0, ipar[I_MMAX])
     total = 0.0
     count = 0
     for i in range(n):
         d = ipar[off + i]
-        g = _gauss(x[d], fdat[voff + i], _held(ipar, fdat, d, nvar), fdat[log_other + d])
+        o = x[d] - fdat[voff + i]
+        var = _held(ipar, fdat, d, nvar)
+        mean = 0.0
+        if returning:
+            gn = fdat[ipar[I_NOISE_GAIN] + d]
+            mean = s * (sf[lay_prev + d] - fdat[voff + i])
+            var += s * s * gn * gn * nvar
+            if tolerance:
+                grow = min(fpar[F_GAIN] * abs(o), fpar[F_TRACK_MAX])
+                var += grow * grow
+        g = _gauss(o, mean, var, fdat[log_other + d])
         total += g
         if g < floor:
             count = _insert_top(top, count, m, floor - g)
@@ -245,43 +257,20 @@ def _robust_group(fpar, ipar, fdat, x, group, nvar, top):
 
 
 @numba.njit(**_JIT)
-def _returning(fpar, ipar, fdat, sf, lay_prev, x, group, nvar, had_prev, dt, top):
-    """Evidence for returning to the rest posture: each DOF's offset from it shrinks by one common
-    fraction s ∈ [0, e^(−dt / return_time)] since the previous frame (least squares)."""
+def _return_fraction(fpar, ipar, fdat, sf, lay_prev, x, group, dt):
+    """The common fraction s ∈ [0, e^(−dt / return_time)] by which the group's offsets from their
+    posture shrank since the previous frame (least squares)."""
     grec = ipar[I_GROUP_BASE] + group * GR_SIZE
     n, off, voff = ipar[grec + GR_LEN], ipar[grec + GR_DOFS], ipar[grec + GR_VAL]
-    log_other = ipar[I_LOG_OTHER]
-    floor = fpar[F_LOG_FLOOR]
-    tolerance = fpar[F_TOLERANCE] > 0.5
-    m = min(int(fpar[F_OUT_FRAC] * n) if tolerance else 0, ipar[I_MMAX])
-    s = 0.0
-    if had_prev:
-        num, den = 0.0, 0.0
-        for i in range(n):
-            d = ipar[off + i]
-            p = sf[lay_prev + d] - fdat[voff + i]
-            num += p * (x[d] - fdat[voff + i])
-            den += p * p
-        if den > 0.0:
-            s = min(max(num / den, 0.0), math.exp(-dt / fpar[F_RETURN_TIME]))
-    total = 0.0
-    count = 0
+    num, den = 0.0, 0.0
     for i in range(n):
         d = ipar[off + i]
-        o = x[d] - fdat[voff + i]
-        p = (sf[lay_prev + d] - fdat[voff + i]) if had_prev else 0.0
-        gn = fdat[ipar[I_NOISE_GAIN] + d]
-        var = _held(ipar, fdat, d, nvar) + s * s * gn * gn * nvar
-        if tolerance:
-            grow = min(fpar[F_GAIN] * abs(o), fpar[F_TRACK_MAX])
-            var += grow * grow
-        g = _gauss(o, s * p, var, fdat[log_other + d])
-        total += g
-        if g < floor:
-            count = _insert_top(top, count, m, floor - g)
-    for i in range(count):
-        total += top[i]
-    return total
+        p = sf[lay_prev + d] - fdat[voff + i]
+        num += p * (x[d] - fdat[voff + i])
+        den += p * p
+    if den <= 0.0:
+        return 0.0
+    return min(max(num / den, 0.0), math.exp(-dt / fpar[F_RETURN_TIME]))
 
 
 @numba.njit(**_JIT)
@@ -782,14 +771,15 @@ def step(fpar, ipar, fdat, sf, si, lay, x, t, out):
     # ---- emissions
     z = NEG
     for gi in range(ng):
-        e = _robust_group(fpar, ipar, fdat, x, gi, nvar, top)
+        e = _group_evidence(fpar, ipar, fdat, sf, lay_prev, x, gi, nvar, 0.0, False, top)
         for i in range(slots):
             o = lay_rest + gi * slots + i
             if sf[o] > NEG * 0.5:
                 sf[o] += e
                 z = _lae(z, sf[o])
         if sf[lay_ret + gi] > NEG * 0.5:
-            sf[lay_ret + gi] += _returning(fpar, ipar, fdat, sf, lay_prev, x, gi, nvar, had_prev, dt, top)
+            s_ret = _return_fraction(fpar, ipar, fdat, sf, lay_prev, x, gi, dt) if had_prev else 0.0
+            sf[lay_ret + gi] += _group_evidence(fpar, ipar, fdat, sf, lay_prev, x, gi, nvar, s_ret, had_prev, top)
             z = _lae(z, sf[lay_ret + gi])
     z = _lae(z, other)
     log_other = ipar[I_LOG_OTHER]
