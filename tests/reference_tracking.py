@@ -168,6 +168,8 @@ class ReferenceTracker:
             return 0.0
         if self.o.noise_deg is not None:
             return math.radians(self.o.noise_deg) ** 2
+        if self.m.body.joints == 0:
+            return 0.0  # no joint column to estimate it from (a vocabulary seen only through features)
         self.hist = (self.hist + [x[: self.m.body.joints].copy()])[-3:]
         if len(self.hist) == 3:
             med = float(np.median(np.abs(self.hist[2] - 2 * self.hist[1] + self.hist[0])))

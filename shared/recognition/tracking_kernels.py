@@ -337,6 +337,8 @@ def _noise(fpar, ipar, sf, lay, x, dt, scratch):
     if fpar[F_NOISE_FIXED] >= 0.0:
         return fpar[F_NOISE_FIXED]
     b = ipar[I_JOINTS]
+    if b == 0:
+        return 0.0  # no joint column to estimate it from (a vocabulary seen only through features)
     h = lay[5]
     n = int(sf[S_HIST_N])
     # shift the 3-frame history and append x

@@ -105,6 +105,38 @@ def test_kernel_equals_the_reference(prims, options, noise, prune):
     assert got.decision.any() and not got.decision.all()
 
 
+def test_kernel_equals_the_reference_for_a_primitive_performed_by_people(prims):
+    """The committed human punch (arm features, the data's tolerance, no still hold) beside the jab."""
+    punch = Primitive.load(PRIMITIVES_DIR / "segments" / "punch.primitive.json")
+    two = [prims[0], punch]
+    from shared.control.posture import Posture
+
+    start = Posture.load().vector(ares.DOF_NAMES)
+    for d, v in punch.precondition.joints.items():  # the punch's own start posture (a boxer's guard)
+        start[ares.DOF_NAMES.index(d)] = v
+    q, t, _ = body_stream(two, [Step("hold", 0.3), Step("move", 0.4, 0, centre(prims[0])), Step("goto", 0.5),
+                                Step("goto", 0.5, target=tuple(start)), Step("hold", 0.2),
+                                Step("move", 0.3, 1, centre(punch)), Step("hold", 0.3), Step("goto", 0.5)])
+    q = q + math.radians(0.3) * np.random.default_rng(4).standard_normal(q.shape)
+    fast = TrackingRecognizer(two)
+    assert fast.filters[0].model.prims[1].people and not fast.filters[0].model.prims[0].people
+    body = fast.filters[0].model.body
+    cols = columns(fast, q)
+    got = fast.batch(cols, t)
+    want = ReferenceTracker(fast.filters[0].model, prune=True).run(body.frame_columns(cols), t)
+    np.testing.assert_allclose(got.probability, want["probability"], rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(got.decision, want["decision"])
+    np.testing.assert_array_equal(got.hypotheses, want["tracks"])
+    # Alone (the evaluation runs the punch in a recognizer of its own), the punch is recognized; beside
+    # whole-body robot primitives it is not (docs/recognition.md, known gaps).
+    alone = TrackingRecognizer([punch])
+    x = columns(alone, q)
+    got = alone.batch(x, t)
+    want = ReferenceTracker(alone.filters[0].model, prune=True).run(alone.filters[0].model.body.frame_columns(x), t)
+    np.testing.assert_allclose(got.probability, want["probability"], rtol=0, atol=1e-8)
+    assert got.decision[:, 0].any() and not got.decision[:, 0].all()
+
+
 # ---------------------------------------------------------------------------------- behaviours
 def test_a_held_guard_is_accepted_by_no_classifier(rec):
     q, t, _ = body_stream([], [Step("hold", 10.0)])
@@ -291,3 +323,35 @@ def test_templates_reproduce_the_mixture_space_and_reload_from_the_cache(prims, 
     np.testing.assert_array_equal(first.table, again.table)
     (next(tmp_path.glob("*.npz"))).write_bytes(b"not an npz")  # a corrupt cache file is rebuilt
     np.testing.assert_array_equal(load_or_build(p, limits, settings, cache_dir=tmp_path).table, first.table)
+
+
+# ---------------------------------------------------------------------------------- people
+def test_a_punch_of_an_actor_left_out_of_the_fit(rec):
+    """The punch fitted from the other actors' strikes (the evaluation's ``actors`` source) finds the
+    held-out Bandai-Namco actor's right punches (measured 0.74 of the punch frames of this clip;
+    0.88 over both clips, either hand, in ``ares eval --punch actors``), and the robot's five do not
+    take them for their own strikes."""
+    from tests.conftest import mocap_path
+
+    from shared.evaluation.punch import actors_punch
+    from shared.mocap import read_motion
+    from shared.mocap.retarget import retarget
+    from shared.mocap.segments import SegmentFile, mirror_q
+
+    clip = mocap_path("bandai-namco-1/dataset-1_punch_normal_002.bvh")
+    primitive, trained_on = actors_punch("bandai-namco")
+    assert "bandai-namco" not in trained_on and len(trained_on) == 3
+    punch = TrackingRecognizer([primitive])
+    assert punch.filters[0].model.prims[0].people  # seen through the arm features
+    result = retarget(read_motion(clip))
+    segments = SegmentFile.load(PRIMITIVES_DIR / "segments" / "human_strikes" / "dataset-1_punch_normal_002.json")
+    labels = np.zeros(len(result.times), dtype=bool)
+    first = read_motion(clip).first_frame
+    for seg in segments.segments:
+        labels[seg.start - first: seg.end - first + 1] = True
+    out = punch.batch(columns(punch, result.q), result.times)
+    mirrored = punch.batch(columns(punch, mirror_q(result.q)), result.times)
+    recall = (out.decision | mirrored.decision)[labels, 0].mean()  # either hand, as the evaluation
+    assert recall >= 0.7, recall
+    robot = rec.batch(columns(rec, result.q), result.times)
+    assert not robot.decision.any()
