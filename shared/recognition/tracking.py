@@ -240,7 +240,11 @@ class TrackingRecognizer:
             raise ValueError(f"primitive names must be unique, got {self.primitives}")
         if self.options.bias and len(self.options.bias) != len(primitives):
             raise ValueError(f"bias needs one value per primitive ({len(primitives)}), got {len(self.options.bias)}")
-        groups = [list(range(len(primitives)))] if self.options.argmax else [[i] for i in range(len(primitives))]
+        # One filter for the vocabulary; one per primitive when decided alone (argmax off) or when it
+        # sees only its own DOFs (whole_body off: the states of one filter must all score the same
+        # columns, or a primitive would lose to a rest that also scores the other arm).
+        shared_filter = self.options.argmax and self.options.whole_body
+        groups = [list(range(len(primitives)))] if shared_filter else [[i] for i in range(len(primitives))]
         models = []
         for members in groups:
             opts = self.options
@@ -263,7 +267,7 @@ class TrackingRecognizer:
         self._fast = None
         self._identity = (len(self.filters) == 1 and np.array_equal(self.filters[0].columns, np.arange(len(self.dof_names)))
                           and all(v is None for v in self.filters[0].model.body.views))
-        if self._identity and self.options.argmax:
+        if self._identity and self.options.argmax and self.options.whole_body:
             self._fast = self.filters[0]
 
     # ------------------------------------------------------------------ streams
@@ -307,7 +311,7 @@ class TrackingRecognizer:
             out.phase[:, p] = res[:, :, K.O_PHASE]
             out.duration[:, p] = res[:, :, K.O_DURATION]
             out.mixing[:, p, :smax] = res[:, :, K.OUT_FIXED:]
-            if self.options.argmax:
+            if self.options.argmax and self.options.whole_body:
                 out.decision[:, p] = res[:, :, K.O_DECISION] > 0.5
             else:
                 logit = math.log(self.options.threshold / (1.0 - self.options.threshold)) if self.options.threshold > 0 \
@@ -315,6 +319,12 @@ class TrackingRecognizer:
                 bias = np.asarray(self.options.bias)[p] if self.options.bias else 0.0
                 out.decision[:, p] = res[:, :, K.O_LLR] + bias > logit
             out.hypotheses += counts
+        if self.options.argmax and not self.options.whole_body:
+            # filters of their own: the most probable of the primitives above the threshold
+            best = np.argmax(np.where(out.decision, out.probability, -1.0), axis=1)
+            any_yes = out.decision.any(axis=1)
+            out.decision[:] = False
+            out.decision[np.flatnonzero(any_yes), best[any_yes]] = True
         return out
 
     def push(self, state: TrackingStream, frame: np.ndarray, time: float) -> FrameResult:

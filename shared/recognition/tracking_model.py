@@ -54,7 +54,8 @@ class TrackingOptions:
                                                  "(off: any rate in a wide range, order only)"})
     joint: bool = field(default=True, metadata={"help": "all DOFs share one mixing point and rate "
                                                 "(off: each DOF its own)"})
-    whole_body: bool = field(default=True, metadata={"help": "score the DOFs a primitive holds still"})
+    whole_body: bool = field(default=True, metadata={"help": "score the DOFs a primitive holds still (off: each "
+                                                     "primitive a filter over its own DOFs only)"})
     tolerance: bool = field(default=True, metadata={"help": "per-DOF Gaussian tolerance from tracking "
                                                     "error, speed, noise and model error with an outlier floor "
                                                     "(off: the paper's fixed epsilon)"})
