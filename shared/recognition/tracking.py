@@ -144,8 +144,6 @@ def pack(model: StaticModel, columns: np.ndarray, primitives: np.ndarray) -> Pac
                          (K.I_NOISE_GAIN, gain_off), (K.I_JOINTS, body.joints)):
         ipar[field] = value
     fpar = np.zeros(K.F_SIZE)
-    eps = math.radians(o.hold_tolerance_deg if o.tolerance else o.epsilon_deg)
-    fpar[K.F_HOLD_VAR] = eps * eps
     fpar[K.F_GAIN] = o.tracking_gain
     fpar[K.F_TRACK_MAX] = math.radians(o.tracking_max_deg)
     fpar[K.F_CTX_GAIN] = o.context_gain
