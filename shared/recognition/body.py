@@ -34,7 +34,7 @@ import numpy as np
 from shared import ares
 from shared.control.posture import Posture
 from shared.primitive import PRIMITIVES_DIR, Primitive
-from shared.recognition.features import NOISE_GAIN, RANGE, ArmFeatures
+from shared.recognition.features import DEFAULT_FEATURES, ArmFeatures
 
 #: Joints a strike holds still when it does not move them (3 DOF each; fingers left out: they are
 #: one passive unit on Ares and get knocked about by contact).
@@ -45,10 +45,6 @@ CONTEXT_JOINTS: tuple[str, ...] = (
     "spine_04", "spine_08", "spine_12", "spine_16", "spine_20", "spine_24",
 )
 CONTEXT_DOFS: tuple[str, ...] = tuple(f"{j}_{a}" for j in CONTEXT_JOINTS for a in ares.AXES)
-
-
-#: Feature noise floor for primitives performed by people (a centimetre, a degree).
-FEATURE_FLOOR = (0.01, 0.01, 0.01, float(np.radians(1.0)))
 
 
 @dataclass(frozen=True)
@@ -91,9 +87,10 @@ class BodyModel:
 
     @classmethod
     def build(cls, primitives: Sequence[Primitive], posture_dir: Path = PRIMITIVES_DIR,
-              whole_body: bool = True, hold_var: float = 0.0) -> BodyModel:
+              whole_body: bool = True, hold_var: float = 0.0, features: str = DEFAULT_FEATURES) -> BodyModel:
         """Joint columns = the robot primitives' own DOFs, then (``whole_body``) the context DOFs;
-        feature columns for the primitives fitted from motion capture (no posture file)."""
+        feature columns (of kind ``features``, ``features.py``) for the primitives fitted from motion
+        capture (no posture file)."""
         from shared.robot import Robot
 
         limits_all = Robot.load().limits
@@ -108,7 +105,7 @@ class BodyModel:
         for p in primitives:
             arm = None
             if postures[p.precondition.posture] is None and p.effector in ("l_fist", "r_fist"):
-                candidate = ArmFeatures.load(p.effector[0])
+                candidate = ArmFeatures.load(p.effector[0], features)
                 if set(candidate.dofs) <= set(p.dofs):
                     arm = candidate
             views_of.append(arm)
@@ -152,8 +149,8 @@ class BodyModel:
                 own.append(cols)
                 order = np.array([p.dofs.index(d) for d in arm.dofs], dtype=np.intp)
                 views.append(FeatureView(arm, np.array([input_index[d] for d in arm.dofs], dtype=np.intp), cols, order))
-                gain[cols] = NOISE_GAIN
-                log_other[cols] = [-np.log(hi - lo) for lo, hi in RANGE]
+                gain[cols] = arm.spec.noise_gain
+                log_other[cols] = [-np.log(hi - lo) for lo, hi in arm.spec.range]
             if vec is not None and whole_body:
                 ctx = [d for d in CONTEXT_DOFS if d not in set(p.dofs)]
                 context.append(np.array([index[d] for d in ctx], dtype=np.intp))
@@ -181,7 +178,7 @@ class BodyModel:
                                    for e in range(len(p.exemplars))])
                 feats = arm(starts[:, views[primitives.index(p)].order])
                 cols = own[primitives.index(p)]
-                hv[cols] = feats.var(axis=0) + np.square(FEATURE_FLOOR)
+                hv[cols] = feats.var(axis=0) + np.square(arm.spec.floor)
                 groups.append(RestGroup(key, cols, feats.mean(axis=0), held=False))
             else:
                 joints: dict[str, float] = {}

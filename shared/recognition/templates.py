@@ -112,7 +112,8 @@ def cache_key(primitive: Primitive, limits: np.ndarray, settings: TemplateSettin
     blob = json.dumps({"format": TEMPLATE_FORMAT, "primitive": primitive.content_hash,
                        "limits": np.round(np.asarray(limits, dtype=np.float64), 12).tolist(),
                        "settings": settings.as_dict(),
-                       "features": None if view is None else [view.arm.side, np.round(view.arm.offsets, 12).tolist()]},
+                       "features": None if view is None else [view.arm.side, np.round(view.arm.offsets, 12).tolist(),
+                                                            view.arm.kind]},
                       sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
@@ -128,7 +129,7 @@ def _box(primitive: Primitive) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _trajectories(primitive: Primitive, points: np.ndarray, phases: np.ndarray,
                   limits: np.ndarray, view=None) -> tuple[np.ndarray, np.ndarray]:
     """Clipped angles (M, G, j) and their phase derivatives (zero where clipped) at adverb points;
-    with a feature ``view``, the arm features (M, G, 4) and theirs instead."""
+    with a feature ``view``, the arm features (M, G, F) and theirs instead."""
     k = primitive.rbf_count
     basis = rbf.basis_matrix(phases, k)
     rate = (rbf.basis_matrix(phases + _FD_STEP, k) - rbf.basis_matrix(phases - _FD_STEP, k)) / (2 * _FD_STEP)
@@ -146,11 +147,11 @@ def _trajectories(primitive: Primitive, points: np.ndarray, phases: np.ndarray,
 
 def _feature_trajectories(primitive: Primitive, points: np.ndarray, phases: np.ndarray, limits: np.ndarray,
                           view, exemplar: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Arm features (M, G, 4) of the clipped angles and their phase derivatives (central differences)."""
+    """Arm features (M, G, F) of the clipped angles and their phase derivatives (central differences)."""
     k = primitive.rbf_count
     grids = [rbf.basis_matrix(np.clip(phases + s, 0.0, 1.0), k) for s in (0.0, -_FD_STEP, _FD_STEP)]
     step = np.minimum(phases + _FD_STEP, 1.0) - np.maximum(phases - _FD_STEP, 0.0)
-    f = np.empty((len(points), len(phases), 4))
+    f = np.empty((len(points), len(phases), len(view.arm.names)))
     df = np.empty_like(f)
     for i, a in enumerate(points):
         coeffs = primitive.coefficient_array[exemplar] if exemplar is not None else primitive.variation(a)[0]
@@ -161,7 +162,7 @@ def _feature_trajectories(primitive: Primitive, points: np.ndarray, phases: np.n
 
 
 def _leave_one_out_variance(primitive: Primitive, phases: np.ndarray, limits: np.ndarray, view) -> np.ndarray:
-    """(G, 4) mean squared error of predicting each exemplar's features from the others' mixture
+    """(G, F) mean squared error of predicting each exemplar's features from the others' mixture
     space (at its adverbs): how far a new performer can be from the mixture space."""
     from shared.interpolation import InterpolationError, OutOfRangeError
 
@@ -183,7 +184,7 @@ def _leave_one_out_variance(primitive: Primitive, phases: np.ndarray, limits: np
                                        exemplar=i)
         errors.append((pred[0] - own[0]) ** 2)
     if not errors:
-        return np.zeros((len(phases), 4))
+        return np.zeros((len(phases), len(view.arm.names)))
     return np.mean(errors, axis=0)
 
 
@@ -229,10 +230,8 @@ def build_templates(primitive: Primitive, limits: np.ndarray, settings: Template
     table[:, :, keep + 2: 2 * keep + 2] = dcomps.reshape(keep, g, j).transpose(1, 2, 0)
     table[:, :, 2 * keep + 2] = resid_var.reshape(g, j)
     if view is not None:
-        from shared.recognition.body import FEATURE_FLOOR
-
         table[:, :, 2 * keep + 2] += _leave_one_out_variance(primitive, phases, limits, view)
-        table[:, :, 2 * keep + 2] += np.square(FEATURE_FLOOR)
+        table[:, :, 2 * keep + 2] += np.square(view.arm.spec.floor)
     # Recovery grid over the varying adverbs (degenerate ones at their fixed value).
     axes = [np.linspace(lo[a], hi[a], settings.grid) if a in set(active.tolist()) else np.array([lo[a]])
             for a in range(lo.shape[0])]

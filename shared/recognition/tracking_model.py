@@ -31,6 +31,7 @@ import numpy as np
 
 from shared.primitive import Primitive
 from shared.recognition.body import BodyModel
+from shared.recognition.features import DEFAULT_FEATURES, FEATURE_KINDS
 from shared.recognition.templates import TemplateSettings, Templates, load_or_build
 
 #: Context tolerance levels: held DOFs are scored at σ² = hold² + noise² + a_L², a_L = CONTEXT_STEP · 2^(L−1)
@@ -81,6 +82,12 @@ class TrackingOptions:
     outlier_probability: float = 1e-3  # a DOF-frame far from every template costs log(this), no more …
     outlier_fraction: float = 0.05  # … for at most this share of the DOFs a state scores in one frame
     epsilon_deg: float = 0.75  # the tolerance when ``tolerance`` is off (§V-B)
+    # ----- primitives performed by people (fitted from motion capture; features.py)
+    people_features: str = field(default=DEFAULT_FEATURES, metadata={"help": "how a primitive performed by "
+                                 "people sees the arm: 'reach' (fist distance and height, elbow bend) or "
+                                 "'position' (the fist in the chest frame, elbow bend)"})
+    people_duration_factor: float = 1.0  # people's duration prior: [D_min / this, D_max · this] of the exemplars
+    # (CMU 02 punches in 0.38–0.49 s, the other strike actors in 0.07–0.34 s: docs/recognition.md)
     # ----- timing
     duration_slack: float = 0.0  # widen the exemplars' duration range by this fraction each way (prior) …
     duration_limit: float = 0.25  # … and drop a track whose estimated duration leaves it by more than this
@@ -103,6 +110,9 @@ class TrackingOptions:
     cache_dir: Path | None = None
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.people_duration_factor, (int, float)) and math.isfinite(self.people_duration_factor)
+                and self.people_duration_factor >= 1):
+            raise ValueError(f"people_duration_factor must be a finite number >= 1, got {self.people_duration_factor!r}")
         positive = ("hold_tolerance_deg", "still_speed_deg_s", "still_sigmas", "settle_rate_hz", "return_time_s",
                     "epsilon_deg",
                     "onset_rate_hz", "after_rate_hz", "beam")
@@ -128,6 +138,8 @@ class TrackingOptions:
             raise ValueError(f"threshold must be in [0, 1), got {self.threshold!r}")
         if not 1 <= self.max_tracks <= 1 << 16:
             raise ValueError(f"max_tracks must be in [1, 65536], got {self.max_tracks!r}")
+        if self.people_features not in FEATURE_KINDS:
+            raise ValueError(f"people_features must be one of {sorted(FEATURE_KINDS)}, got {self.people_features!r}")
         lo, hi = self.free_duration_factor
         if not 0 < lo <= 1 <= hi:
             raise ValueError(f"free_duration_factor must satisfy 0 < lo <= 1 <= hi, got {self.free_duration_factor}")
@@ -172,7 +184,8 @@ class StaticModel:
     @classmethod
     def build(cls, primitives: list[Primitive], options: TrackingOptions) -> StaticModel:
         hold = math.radians(options.hold_tolerance_deg if options.tolerance else options.epsilon_deg) ** 2
-        body = BodyModel.build(primitives, whole_body=options.whole_body, hold_var=hold)
+        body = BodyModel.build(primitives, whole_body=options.whole_body, hold_var=hold,
+                               features=options.people_features)
         from shared.robot import Robot
         from shared import ares
 
@@ -187,6 +200,8 @@ class StaticModel:
                 d_lo, d_hi = d_lo * (1.0 - options.duration_slack), d_hi * (1.0 + options.duration_slack)
             else:
                 d_lo, d_hi = d_lo * options.free_duration_factor[0], d_hi * options.free_duration_factor[1]
+            if view is not None and options.timing:
+                d_lo, d_hi = d_lo / options.people_duration_factor, d_hi * options.people_duration_factor
             if d_lo <= 0:
                 raise ValueError(f"{p.name}: duration range must stay positive (duration_slack too large)")
             prims.append(PrimitiveModel(p, tpl, rate_lo=math.log(1.0 / d_hi), rate_hi=math.log(1.0 / d_lo),

@@ -332,11 +332,37 @@ def test_templates_reproduce_the_mixture_space_and_reload_from_the_cache(prims, 
 
 
 # ---------------------------------------------------------------------------------- people
-def test_a_punch_of_an_actor_left_out_of_the_fit(rec):
+def test_the_reach_features_are_the_fist_distance_and_height_and_the_elbow():
+    from shared.recognition.features import ArmFeatures
+
+    q = np.random.default_rng(3).uniform(-1.0, 1.0, (20, 12))
+    position, reach = ArmFeatures.load("r"), ArmFeatures.load("r", "reach")
+    assert position.kind == "position" and reach.names == ("r_reach", "r_fist_z", "r_elbow_flex")
+    p, r = position(q), reach(q)
+    np.testing.assert_allclose(r[:, 0], np.linalg.norm(p[:, :3], axis=1), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(r[:, 1:], p[:, 2:])
+    with pytest.raises(ValueError, match="feature kind"):
+        ArmFeatures.load("r", "speed")
+    with pytest.raises(ValueError, match="people_features"):
+        TrackingOptions(people_features="speed")
+    with pytest.raises(ValueError, match="people_duration_factor"):
+        TrackingOptions(people_duration_factor=0.5)
+    # the option reaches the model: three feature columns, a duration prior twice as wide each way
+    punch = Primitive.load(PRIMITIVES_DIR / "segments" / "punch.primitive.json")
+    wide = TrackingRecognizer([punch], people_features="reach", people_duration_factor=2.0).filters[0].model
+    assert wide.body.dof_names == ("punch:r_reach", "punch:r_fist_z", "punch:r_elbow_flex")
+    base = TrackingRecognizer([punch]).filters[0].model
+    assert len(base.body.dof_names) == 4
+    assert wide.prims[0].rate_hi - wide.prims[0].rate_lo == pytest.approx(
+        base.prims[0].rate_hi - base.prims[0].rate_lo + 2 * math.log(2.0))
+
+
+@pytest.mark.parametrize("options", [{}, {"people_features": "reach", "people_duration_factor": 2.0}])
+def test_a_punch_of_an_actor_left_out_of_the_fit(rec, options):
     """The punch fitted from the other actors' strikes (the evaluation's ``actors`` source) finds the
     held-out Bandai-Namco actor's right punches (measured 0.74 of the punch frames of this clip;
-    0.88 over both clips, either hand, in ``ares eval --punch actors``), and the robot's five do not
-    take them for their own strikes."""
+    0.88 over both clips, either hand, in ``ares eval --punch actors``; 1.00 with the reach features
+    and the wider duration prior), and the robot's five do not take them for their own strikes."""
     from tests.conftest import mocap_path
 
     from shared.evaluation.punch import actors_punch
@@ -347,7 +373,7 @@ def test_a_punch_of_an_actor_left_out_of_the_fit(rec):
     clip = mocap_path("bandai-namco-1/dataset-1_punch_normal_002.bvh")
     primitive, trained_on = actors_punch("bandai-namco")
     assert "bandai-namco" not in trained_on and len(trained_on) == 3
-    punch = TrackingRecognizer([primitive])
+    punch = TrackingRecognizer([primitive], **options)
     assert punch.filters[0].model.prims[0].people  # seen through the arm features
     result = retarget(read_motion(clip))
     segments = SegmentFile.load(PRIMITIVES_DIR / "segments" / "human_strikes" / "dataset-1_punch_normal_002.json")
