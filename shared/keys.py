@@ -9,6 +9,7 @@ Segments in braces are single chunks (no '/'); use :func:`chunk` to check user-p
 | robot/{robot}/perform                        | controller    | queryable: PerformRequest/Reply  |
 | robot/{robot}/events                         | controller    | ControllerEvent (JSON)           |
 | mocap/{stream}/joint_states                  | replayer      | JointState (binary)              |
+| recognition/{source}/{stream}                | classifier    | RecognitionBatch (JSON): every hosted primitive, a run of frames |
 | recognition/{source}/{stream}/{primitive}    | classifier    | RecognitionResult                |
 | recognition/{source}/{stream}/{primitive}/events | classifier | DecisionEvent (JSON)            |
 | prediction/{source}/{stream}/{primitive}     | predictor     | Prediction (JSON)                |
@@ -33,6 +34,8 @@ _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 ALL_JOINT_STATES = "*/*/joint_states"
 ALL_RECOGNITION = "recognition/**"
+#: Every stream's combined results (RecognitionBatch), and no per-primitive key.
+ALL_RECOGNITION_BATCHES = "recognition/*/*"
 ALL_ERRORS = "**/errors"
 ALL_SERVICES = "service/**"
 #: What the recorder subscribes to by default: every key of this system.
@@ -68,6 +71,11 @@ def mocap_joint_states(stream: str) -> str:
 
 def recognition(source: str, stream: str, primitive: str) -> str:
     return f"recognition/{chunk(source, 'source')}/{chunk(stream, 'stream')}/{chunk(primitive, 'primitive')}"
+
+
+def recognition_batch(source: str, stream: str) -> str:
+    """The combined results of one stream: every primitive a classifier process hosts, per run of frames."""
+    return f"recognition/{chunk(source, 'source')}/{chunk(stream, 'stream')}"
 
 
 def recognition_events(source: str, stream: str, primitive: str) -> str:

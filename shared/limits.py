@@ -40,6 +40,10 @@ MAX_MESSAGE_BYTES = 2 << 20
 MAX_JSON_DEPTH = 32
 #: Mixing parameters (adverb values) in a request or an event (the primitives have 3).
 MAX_PARAMS = 64
+#: Primitives in one combined recognition message (RecognitionBatch): one recognizer process's vocabulary.
+MAX_BATCH_PRIMITIVES = 64
+#: Frames in one combined recognition message; a longer run of a stream goes out as several messages.
+MAX_BATCH_FRAMES = 256
 #: Joints in one binary joint frame (Ares has 132 DOF).
 MAX_JOINTS = 4096
 #: Times in seconds (sim time, source time, wall time): finite and in [0, MAX_TIME_S]. 2^33 s is

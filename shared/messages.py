@@ -103,6 +103,61 @@ class RecognitionResult(Message):
                                            description="estimated duration of the movement, s (as mixing)")
 
 
+class RecognitionBatch(Message):
+    """Every hosted primitive's result for a run of frames of one stream, in one message (the
+    classifier's combined key ``recognition/{source}/{stream}``). Rows are frames (T), columns the
+    ``primitives`` (k), in that order. ``counter`` numbers this classifier instance's messages for the
+    stream 1, 2, 3, … without gaps, so a subscriber sees a lost message as a jump (it restarts at 1
+    when the instance starts tracking the stream again: key on ``instance`` too)."""
+
+    source: Name
+    stream: Name
+    instance: Id = Field(description="the classifier instance that classified the frames")
+    model: Name = Field(description="recognizer model, e.g. tracking or paper")
+    primitives: list[Name] = Field(min_length=1, max_length=limits.MAX_BATCH_PRIMITIVES)
+    counter: int = Field(ge=1, le=limits.MAX_SEQ, description="this message's number among the instance's for the stream")
+    seq: list[Seq] = Field(min_length=1, max_length=limits.MAX_BATCH_FRAMES, description="seq of each frame")
+    stamp: list[Time] = Field(description="time of each frame (sim or source time), s")
+    frames: list[Annotated[int, Field(ge=1)]] = Field(description="each frame's number in the stream since its last reset")
+    probability: list[list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]]] = Field(
+        description="[frame][primitive] P(primitive | frames so far)")
+    log_likelihood_ratio: list[list[FiniteFloat]] = Field(description="[frame][primitive], natural log")
+    decision: list[list[bool]] = Field(description="[frame][primitive]; with the tracking model at most one true per frame")
+    phase: list[list[FiniteFloat]] = Field(description="[frame][primitive] estimated normalized time in [0, 1]")
+    mixing: list[list[Annotated[list[FiniteFloat], Field(max_length=limits.MAX_PARAMS)] | None]] | None = Field(
+        default=None, description="[frame][primitive] estimated mixing parameters (null where the primitive is "
+                                  "too improbable); absent when the model has no such estimate")
+    duration_s: list[list[FiniteFloat | None]] | None = Field(
+        default=None, description="[frame][primitive] estimated duration, s (null as mixing)")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> RecognitionBatch:
+        t, k = len(self.seq), len(self.primitives)
+        if len(set(self.primitives)) != k:
+            raise ValueError("primitives must be distinct")
+        for name in ("stamp", "frames"):
+            if len(getattr(self, name)) != t:
+                raise ValueError(f"{name} has {len(getattr(self, name))} entries for {t} frames")
+        for name in ("probability", "log_likelihood_ratio", "decision", "phase", "mixing", "duration_s"):
+            rows = getattr(self, name)
+            if rows is None:
+                continue
+            if len(rows) != t or any(len(r) != k for r in rows):
+                raise ValueError(f"{name} must be {t} frames x {k} primitives")
+        return self
+
+    def result(self, row: int, primitive: str, n: int = 1) -> RecognitionResult:
+        """One frame's result for one primitive, as on the per-primitive key (``n`` as the classifier's)."""
+        j = self.primitives.index(primitive)
+        mixing = self.mixing[row][j] if self.mixing is not None else None
+        duration = self.duration_s[row][j] if self.duration_s is not None else None
+        return RecognitionResult(source=self.source, stream=self.stream, primitive=primitive, seq=self.seq[row],
+                                 stamp=self.stamp[row], probability=self.probability[row][j],
+                                 log_likelihood_ratio=self.log_likelihood_ratio[row][j],
+                                 decision=self.decision[row][j], phase=self.phase[row][j], n=n,
+                                 frames=self.frames[row], mixing=mixing, duration_s=duration)
+
+
 class DecisionEvent(Message):
     source: Name
     stream: Name
@@ -180,7 +235,7 @@ class JointStateRecord(Message):
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.__name__: cls
     for cls in (
-        PerformRequest, PerformReply, ControllerEvent, RecognitionResult, DecisionEvent,
+        PerformRequest, PerformReply, ControllerEvent, RecognitionResult, RecognitionBatch, DecisionEvent,
         Prediction, ErrorReport, ServiceStats, JointStateRecord,
     )
 }

@@ -382,5 +382,86 @@ class ResultEncoder:
         return (self._result % (seq, stamp, probability, llr, "true" if decision else "false", phase,
                                 frames)).encode()
 
+    def result_estimates(self, seq: int, stamp: float, probability: float, llr: float, decision: bool,
+                         phase: float, frames: int, mixing: list[float] | None, duration_s: float | None) -> bytes:
+        """:meth:`result` with the model's estimates (``mixing``, ``duration_s``; None: not probable enough)."""
+        body = self._result % (seq, stamp, probability, llr, "true" if decision else "false", phase, frames)
+        return (body[:-1] + ',"mixing":' + ("null" if mixing is None else _JSON.encode(mixing))
+                + ',"duration_s":' + ("null" if duration_s is None else repr(duration_s)) + "}").encode()
+
     def event(self, seq: int, stamp: float, decision: bool, probability: float) -> bytes:
         return (self._event % (seq, stamp, "true" if decision else "false", probability)).encode()
+
+
+#: Compact JSON, C encoder, and never NaN/Infinity (pydantic would reject them: a bug must not ship).
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
+def _nullable_rows(values: np.ndarray, finite: np.ndarray) -> list:
+    """``values.tolist()`` with None where ``finite`` (the first two axes' shape) is False."""
+    rows = values.tolist()
+    if not finite.all():
+        for i, j in np.argwhere(~finite).tolist():
+            rows[i][j] = None
+    return rows
+
+
+class BatchEncoder:
+    """Cheap JSON for one stream's :class:`~shared.messages.RecognitionBatch` (decodes equal to the
+    pydantic model, tested), numbering the messages 1, 2, 3, … (``counter``).
+
+    Arrays go through one C-encoded ``json`` call each (not a per-value Python format), and a run
+    longer than ``rows_per_message`` goes out as several messages, so none exceeds
+    ``limits.MAX_JSON_BYTES``.
+    """
+
+    def __init__(self, source: str, stream: str, instance: str, model: str, primitives: Sequence[str],
+                 adverbs: Sequence[int] | None = None) -> None:
+        self.primitives = tuple(primitives)
+        self.adverbs = None if adverbs is None else tuple(int(a) for a in adverbs)
+        self._head = json.dumps({"source": source, "stream": stream, "instance": instance, "model": model,
+                                 "primitives": list(self.primitives)}, separators=(",", ":"))[:-1]
+        k = len(self.primitives)
+        per_frame = 60 + k * (100 + 25 * max(self.adverbs or (0,)))  # bytes a frame takes at most, roughly
+        self.rows_per_message = max(1, min(limits.MAX_BATCH_FRAMES, (limits.MAX_JSON_BYTES // 2) // per_frame))
+        self.counter = 0  # messages sent so far
+
+    def encode(self, seq: np.ndarray, stamp: np.ndarray, frames: np.ndarray, probability: np.ndarray,
+               log_likelihood_ratio: np.ndarray, decision: np.ndarray, phase: np.ndarray,
+               mixing: np.ndarray | None = None, duration: np.ndarray | None = None) -> list[bytes]:
+        """Messages for T frames: ``seq``, ``stamp``, ``frames`` (T,), the rest (T, k); ``mixing``
+        (T, k, ≥ S) and ``duration`` (T, k) with NaN where the model has no estimate. Values must be
+        finite (else ValueError: the caller withholds the batch)."""
+        out = []
+        step = self.rows_per_message
+        for a in range(0, len(seq), step):
+            b = a + step
+            self.counter += 1
+            parts = [self._head, ',"counter":', str(self.counter),
+                     ',"seq":', _JSON.encode(seq[a:b].tolist()),
+                     ',"stamp":', _JSON.encode(stamp[a:b].tolist()),
+                     ',"frames":', _JSON.encode(frames[a:b].tolist()),
+                     ',"probability":', _JSON.encode(probability[a:b].tolist()),
+                     ',"log_likelihood_ratio":', _JSON.encode(log_likelihood_ratio[a:b].tolist()),
+                     ',"decision":', _JSON.encode(decision[a:b].tolist()),
+                     ',"phase":', _JSON.encode(phase[a:b].tolist())]
+            if mixing is not None:
+                parts += [',"mixing":', _JSON.encode(self._mixing(mixing[a:b]))]
+            if duration is not None:
+                d = duration[a:b]
+                parts += [',"duration_s":', _JSON.encode(_nullable_rows(d, np.isfinite(d)))]
+            parts.append("}")
+            out.append("".join(parts).encode())
+        return out
+
+    def _mixing(self, mixing: np.ndarray) -> list:
+        sizes = self.adverbs or (mixing.shape[2],) * mixing.shape[1]
+        if all(s == sizes[0] for s in sizes):
+            m = mixing[:, :, :sizes[0]]
+            return _nullable_rows(m, np.isfinite(m).all(axis=2))
+        columns = [mixing[:, j, :s] for j, s in enumerate(sizes)]
+        rows = [list(r) for r in zip(*(c.tolist() for c in columns))]
+        for j, c in enumerate(columns):
+            for i in np.flatnonzero(~np.isfinite(c).all(axis=1)).tolist():
+                rows[i][j] = None
+        return rows

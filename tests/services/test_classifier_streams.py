@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from shared import ares
 from shared.codec import CodecError, JointState, LayoutRegistry, decode_message, encode_joint_state
-from shared.messages import DecisionEvent, RecognitionResult
-from shared.streams import (LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block, decode_single,
+from shared import limits
+from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
+from shared.streams import (BatchEncoder, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block, decode_single,
                             error_code, split_segments)
 
 DOFS = ["r_shoulder_x", "r_shoulder_y", "r_elbow_y", "spine_16_z"]
@@ -116,6 +119,85 @@ def test_result_encoder_is_the_pydantic_model(values):
     ev = decode_message(DecisionEvent, enc.event(seq, stamp, d, p))
     assert ev == DecisionEvent(source="mocap", stream="cmu_02_05", primitive="jab", seq=seq, stamp=stamp, decision=d,
                                probability=p)
+
+
+def test_result_encoder_with_estimates_is_the_pydantic_model():
+    enc = ResultEncoder("robot", "ares", "hook", 2)
+    for mixing, duration in (([0.25, -1.5e-7, 3.0], 0.41), (None, None)):
+        got = decode_message(RecognitionResult, enc.result_estimates(5, 0.05, 0.75, 2.5, True, 0.3, 6, mixing, duration))
+        assert got == RecognitionResult(source="robot", stream="ares", primitive="hook", seq=5, stamp=0.05,
+                                        probability=0.75, log_likelihood_ratio=2.5, decision=True, phase=0.3, n=2,
+                                        frames=6, mixing=mixing, duration_s=duration)
+
+
+def _batch_arrays(T: int, k: int, S: int = 3, seed: int = 3):
+    rng = np.random.default_rng(seed)
+    prob = rng.uniform(0, 1, (T, k))
+    prob[0, 0], prob[-1, -1] = 0.0, 1.0
+    mixing = rng.normal(0, 1, (T, k, S))
+    mixing[rng.uniform(size=(T, k)) < 0.4] = np.nan  # improbable primitives: no estimate
+    duration = rng.uniform(0.2, 0.9, (T, k))
+    duration[np.isnan(mixing[:, :, 0])] = np.nan
+    return dict(seq=np.arange(10, 10 + T, dtype=np.int64), stamp=np.arange(T) * 0.01 + 1e-9,
+                frames=np.arange(1, T + 1), probability=prob, log_likelihood_ratio=rng.normal(0, 30, (T, k)),
+                decision=prob > 0.5, phase=rng.uniform(0, 1, (T, k)), mixing=mixing, duration=duration)
+
+
+def test_batch_encoder_is_the_pydantic_model_and_numbers_its_messages():
+    prims = ["jab", "hook", "elbow"]
+    enc = BatchEncoder("robot", "ares", "host-1", "tracking", prims, adverbs=[3, 3, 3])
+    a = _batch_arrays(7, 3)
+    (payload,) = enc.encode(**a)
+    got = decode_message(RecognitionBatch, payload)
+    mix = [[None if np.isnan(a["mixing"][i, j, 0]) else a["mixing"][i, j].tolist() for j in range(3)] for i in range(7)]
+    dur = [[None if np.isnan(a["duration"][i, j]) else float(a["duration"][i, j]) for j in range(3)] for i in range(7)]
+    want = RecognitionBatch(source="robot", stream="ares", instance="host-1", model="tracking", primitives=prims,
+                            counter=1, seq=a["seq"].tolist(), stamp=a["stamp"].tolist(), frames=a["frames"].tolist(),
+                            probability=a["probability"].tolist(), log_likelihood_ratio=a["log_likelihood_ratio"].tolist(),
+                            decision=a["decision"].tolist(), phase=a["phase"].tolist(), mixing=mix, duration_s=dur)
+    assert got == want
+    assert got.result(2, "hook", n=2) == RecognitionResult(
+        source="robot", stream="ares", primitive="hook", seq=12, stamp=a["stamp"][2], probability=a["probability"][2, 1],
+        log_likelihood_ratio=a["log_likelihood_ratio"][2, 1], decision=bool(a["decision"][2, 1]),
+        phase=a["phase"][2, 1], n=2, frames=3, mixing=mix[2][1], duration_s=dur[2][1])
+    # the next message of the stream is number 2; a model without estimates leaves them out
+    (second,) = enc.encode(**{k: v for k, v in a.items() if k not in ("mixing", "duration")})
+    got2 = decode_message(RecognitionBatch, second)
+    assert got2.counter == 2 and got2.mixing is None and got2.duration_s is None
+
+
+def test_batch_encoder_splits_long_runs_and_stays_under_the_size_limit():
+    enc = BatchEncoder("mocap", "m", "i", "tracking", [f"p{i}" for i in range(64)], adverbs=[3] * 64)
+    a = _batch_arrays(600, 64)
+    payloads = enc.encode(**a)
+    assert len(payloads) > 2 and all(len(p) <= limits.MAX_JSON_BYTES for p in payloads)
+    msgs = [decode_message(RecognitionBatch, p) for p in payloads]
+    assert [m.counter for m in msgs] == list(range(1, len(msgs) + 1))
+    assert sum((m.seq for m in msgs), []) == a["seq"].tolist()
+
+
+def test_batch_encoder_refuses_non_finite_values():
+    enc = BatchEncoder("robot", "ares", "i", "paper", ["jab"])
+    a = _batch_arrays(3, 1)
+    a["log_likelihood_ratio"][1, 0] = np.inf
+    with pytest.raises(ValueError):
+        enc.encode(**{k: v for k, v in a.items() if k not in ("mixing", "duration")})
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d.update(stamp=d["stamp"][:-1]), "stamp has"),
+    (lambda d: d["probability"][1].append(0.5), "probability must be"),
+    (lambda d: d.update(primitives=["jab", "jab"]), "distinct"),
+    (lambda d: d["probability"][0].__setitem__(0, 1.5), "less than or equal"),
+    (lambda d: d.update(counter=0), "greater than or equal"),
+])
+def test_a_malformed_batch_is_rejected_with_the_reason(change, message):
+    enc = BatchEncoder("robot", "ares", "i", "paper", ["jab", "hook"])
+    a = _batch_arrays(3, 2)
+    data = json.loads(enc.encode(**{k: v for k, v in a.items() if k not in ("mixing", "duration")})[0])
+    change(data)
+    with pytest.raises(CodecError, match=message):
+        decode_message(RecognitionBatch, json.dumps(data))
 
 
 def test_layout_mapper_is_bounded():
