@@ -1,9 +1,15 @@
-"""``ares classify <primitive>``: the online classifier of one primitive, for every joint stream on the bus.
+"""``ares classify <primitive>…``: online recognition of one or several primitives in every joint stream on the bus.
 
-Subscribes to joint streams (default ``*/*/joint_states``), keeps per-stream state, and publishes
-for every frame (or every ``--publish-every`` frames) a RecognitionResult on
-``recognition/{source}/{stream}/{primitive}``, and a DecisionEvent on ``…/{primitive}/events``
-whenever the decision changes. The math is :mod:`shared.recognition`; this module is wiring.
+One process hosts every primitive it is given (``ares classify jab hook elbow shield uppercut``
+or ``--all``): one subscription, one decode per frame, and a recognizer per kind of primitive
+(``--model tracking``, the default, is one filter over all of a kind; ``--model paper`` is §V's
+independent classifiers), through :mod:`shared.recognition.recognizer`. It subscribes to joint
+streams (default ``*/*/joint_states``), keeps per-stream state, and publishes per processed run
+of a stream's frames one :class:`~shared.messages.RecognitionBatch` on ``recognition/{source}/{stream}``
+(every hosted primitive, every frame of the run, numbered by a per-stream ``counter``); per frame
+a RecognitionResult on ``recognition/{source}/{stream}/{primitive}`` (by default only while
+something subscribes to it: ``--per-primitive``), and a DecisionEvent on ``…/{primitive}/events``
+whenever that primitive's decision changes. The math is :mod:`shared.recognition`; this module is wiring.
 
 Overload policy (see docs/classifier-service.md): each subscription has a bounded receive
 queue of ``--queue`` frames. ``--overload backpressure`` (default) blocks Zenoh's receive when
@@ -12,18 +18,20 @@ it is full, so frames are dropped upstream by the sender's congestion control;
 way a lost frame shows up as a gap in its stream's sequence numbers and is counted in
 ``dropped`` on the stats key — never silently.
 
-Run: ``ares classify jab --connect tcp/127.0.0.1:7447`` · ``ares classify path/to/prim.json --n 2``
+Run: ``ares classify --all --connect tcp/127.0.0.1:7447`` · ``ares classify jab`` ·
+``ares classify jab hook --model paper --n 2``
 """
 
 from __future__ import annotations
 
-import math
+import json
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -34,41 +42,59 @@ from shared.primitive import Primitive, PrimitiveFileError, primitive_names, res
 from shared.progress import slow_step
 from shared.service import Service
 from shared.codec import CodecError, json_encoding
-from shared.messages import DecisionEvent, RecognitionResult
-from shared.streams import (LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block,
-                            decode_single, error_code, split_segments)
+from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
+from shared.recognition.recognizer import DEFAULT_MODEL, MODELS
+from shared.streams import (BatchEncoder, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance,
+                            decode_block, decode_single, error_code, split_segments)
+from services.classifier.vocabulary import Combined, Vocabulary
 
 OVERLOAD_POLICIES = ("backpressure", "drop-oldest")
+PER_PRIMITIVE = ("matched", "always")
 #: A stream's frames in one batch below this go frame by frame (push); from here on, as a block
-#: (one vectorized decode and one batch call; ~2 µs a frame against ~7 µs, but ~20 µs fixed).
+#: (one vectorized decode and one batch call per recognizer; cheaper a frame, dearer fixed).
 BLOCK_MIN = 4
 
 
 @dataclass
 class ClassifierConfig(ServiceConfig):
-    """Recognize one primitive, online, in every joint stream on the bus (paper §V).
+    """Recognize primitives, online, in every joint stream on the bus.
 
-    Hears the robot (robot/*/joint_states) and replayed people (mocap/*/joint_states) and publishes,
-    per frame, P(primitive | the last n frames) on recognition/{source}/{stream}/{primitive}, and
-    an event on …/events when the decision changes. Run one per primitive. The first start on a
+    Hears the robot (robot/*/joint_states) and replayed people (mocap/*/joint_states). One process
+    hosts every primitive given (or --all), with one recognizer per kind (the robot's primitives;
+    those performed by people): per run of a stream's frames it publishes every primitive's
+    probability, decision and phase in one message on recognition/{source}/{stream}, per frame
+    P(primitive | frames) on recognition/{source}/{stream}/{primitive} (while something subscribes
+    to it), and an event on …/{primitive}/events when a decision changes. The first start on a
     machine compiles the numba kernels (about a minute; `ares warm` does it ahead) and builds the
-    primitive's tables (seconds); both are cached under .cache/.
+    primitives' tables (seconds); both are cached under .cache/.
 
     examples:
-      ares classify jab
+      ares classify --all
+      ares classify jab hook elbow shield uppercut
+      ares classify jab --model paper --n 3
+      ares classify --all --option hold_tolerance_deg=0.05
       ares classify hook --subscribe 'mocap/*/joint_states' --publish-every 10
-      ares classify path/to/punch.primitive.json --n 3
-      ares classify jab --group jab        # in each replica: they share the streams
+      ares classify --all --group classifiers   # in each replica: they share the streams
     """
 
-    primitive: str = field(default="", metadata={"help": "primitive name (models/primitives/<name>.json) or a file path",
-                                                 "positional": True})
+    primitive: list[str] = field(default_factory=list, metadata={
+        "help": "primitive names (models/primitives/<name>.json) or file paths", "positional": True, "nargs": "*"})
+    all: bool = field(default=False, metadata={"help": "every primitive in models/primitives"})
+    model: str = field(default=DEFAULT_MODEL, metadata={"help": "recognizer model", "choices": tuple(sorted(MODELS))})
+    option: list[str] = field(default_factory=list, metadata={
+        "help": "a model option as KEY=VALUE (value as JSON where it parses), e.g. hold_tolerance_deg=0.05",
+        "metavar": "KEY=VALUE"})
     subscribe: list[str] = field(default_factory=lambda: [keys.ALL_JOINT_STATES],
                                  metadata={"help": "joint-stream key expressions to classify (must not overlap)"})
-    n: int = field(default=2, metadata={"help": "time points in the classification window"})
-    epsilon_deg: float = field(default=0.75, metadata={"help": "joint error tolerance ε, degrees"})
-    threshold: float = field(default=0.5, metadata={"help": "decide 'is the primitive' when P(C|X) > threshold"})
+    n: int = field(default=2, metadata={"help": "time points in the classification window (paper model)"})
+    epsilon_deg: float = field(default=0.75, metadata={"help": "joint error tolerance ε, degrees (paper model; "
+                                                               "tracking with tolerance off)"})
+    threshold: float = field(default=0.5, metadata={"help": "decide 'is the primitive' when P > threshold "
+                                                            "(paper model; tracking with argmax off)"})
     publish_every: int = field(default=1, metadata={"help": "publish a result every N frames of a stream (decision changes always)"})
+    per_primitive: str = field(default="matched", metadata={
+        "help": "per-primitive result keys: matched (only while a subscriber matches) or always",
+        "choices": PER_PRIMITIVE})
     queue: int = field(default=8192, metadata={"help": "receive queue capacity per subscription, frames"})
     overload: str = field(default="backpressure", metadata={"help": "when the queue is full: backpressure or drop-oldest",
                                                            "choices": OVERLOAD_POLICIES})
@@ -78,15 +104,21 @@ class ClassifierConfig(ServiceConfig):
     cache_dir: str | None = field(default=None, metadata={"help": "recognition table cache (default <repo>/.cache/recognition)"})
     group: str | None = field(default=None, metadata={
         "help": "share the streams with every classifier started with the same --group: each stream is classified "
-                "by one of them (replicas, e.g. docker compose up --scale classifier-jab=3); default: every stream",
+                "by one of them (replicas, e.g. docker compose up --scale classifier=3); default: every stream",
         "metavar": "NAME"})
     block_results: bool = field(default=False, metadata={"help": "results use congestion control BLOCK (a slow subscriber then "
                                                                  "slows the classifier) instead of DROP"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not self.primitive:
-            raise ConfigError(f"give the primitive to classify: {', '.join(primitive_names())} or a .json path")
+        if isinstance(self.primitive, str):  # one name from a config file or ARES_PRIMITIVE
+            self.primitive = [self.primitive] if self.primitive else []
+        if self.all and self.primitive:
+            raise ConfigError("give primitive names or --all, not both")
+        if not self.primitive and not self.all:
+            raise ConfigError(f"give the primitives to classify ({', '.join(primitive_names())}, .json paths) or --all")
+        if len(set(self.primitive)) != len(self.primitive):
+            raise ConfigError(f"a primitive is named twice: {self.primitive}")
         if not self.subscribe:
             raise ConfigError("subscribe needs at least one key expression")
         for name, value, low in (("n", self.n, 1), ("publish_every", self.publish_every, 1), ("queue", self.queue, 1),
@@ -97,51 +129,125 @@ class ClassifierConfig(ServiceConfig):
             raise ConfigError(f"epsilon_deg must be in (0, 90), got {self.epsilon_deg}")
         if not 0.0 <= self.threshold < 1.0:
             raise ConfigError(f"threshold must be in [0, 1), got {self.threshold}")
+        if self.model not in MODELS:
+            raise ConfigError(f"unknown model {self.model!r}; known: {', '.join(sorted(MODELS))}")
         if self.overload not in OVERLOAD_POLICIES:
             raise ConfigError(f"overload must be one of {OVERLOAD_POLICIES}, got {self.overload!r}")
+        if self.per_primitive not in PER_PRIMITIVE:
+            raise ConfigError(f"per_primitive must be one of {PER_PRIMITIVE}, got {self.per_primitive!r}")
         if self.stream_timeout_s <= 0:
             raise ConfigError("stream_timeout_s must be > 0")
+        self.model_options()  # KEY=VALUE syntax
         if self.group is not None:
             try:
                 keys.chunk(self.group, "group")
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
 
+    @property
+    def primitive_args(self) -> list[str]:
+        return primitive_names() if self.all else list(self.primitive)
+
+    def model_options(self) -> dict[str, Any]:
+        """The recognizer's options: n, ε, threshold and the cache (every model takes them), then --option."""
+        options: dict[str, Any] = {"n": self.n, "epsilon_deg": self.epsilon_deg, "threshold": self.threshold}
+        if self.cache_dir:
+            options["cache_dir"] = Path(self.cache_dir)
+        for item in self.option:
+            key, eq, value = item.partition("=")
+            if not eq or not key:
+                raise ConfigError(f"--option {item!r} must look like KEY=VALUE")
+            try:
+                options[key] = json.loads(value)
+            except ValueError:
+                options[key] = value
+        return options
+
+
+def build_vocabulary(primitives: Sequence[Primitive], cfg: ClassifierConfig) -> Vocabulary:
+    """The recognizers of ``cfg.model`` over the primitives, a recognizer per kind (tables cached on disk)."""
+    return Vocabulary(cfg.model, primitives, **cfg.model_options())
+
 
 def build_classifier(primitive: Primitive, cfg: ClassifierConfig):
-    """The recognition-core classifier with this config's n, ε and threshold (tables cached on disk)."""
+    """The §V classifier of one primitive with this config's n, ε and threshold (``ares warm`` builds its tables)."""
     from shared.recognition import Classifier
 
     return Classifier(primitive, n=cfg.n, epsilon_deg=cfg.epsilon_deg, threshold=cfg.threshold,
                       cache_dir=Path(cfg.cache_dir) if cfg.cache_dir else None)
 
 
+def default_instance(cfg: ClassifierConfig, primitives: Sequence[str]) -> str:
+    """One primitive: its name (as before); --all: ``all``; several: their names joined by '-'."""
+    if cfg.all:
+        return "all"
+    joined = "-".join(primitives)
+    return joined if len(joined) <= limits.MAX_NAME_CHARS else "classifier"
+
+
+@dataclass(slots=True)
+class Outputs:
+    """A stream's publishers and encoders: the combined key, and per primitive its results and events."""
+
+    batch: BatchEncoder
+    combined: zenoh.Publisher
+    encoders: list[ResultEncoder]
+    results: list[zenoh.Publisher]
+    events: list[zenoh.Publisher | None]
+    events_keys: list[str]
+    decision: np.ndarray  # (K,) each primitive's last decision
+    wanted: list[bool]  # (K,) whether a subscriber matches each primitive's results key (kept by listeners)
+    listeners: list = field(default_factory=list)
+
+    def watch_matching(self) -> None:
+        """Keep ``wanted`` current from each results publisher's matching listener (no cost per frame)."""
+        for j, pub in enumerate(self.results):
+            def changed(status: zenoh.MatchingStatus, j: int = j) -> None:
+                self.wanted[j] = status.matching
+            self.listeners.append(pub.declare_matching_listener(changed))
+            self.wanted[j] = pub.matching_status.matching  # after the listener: no change missed in between
+
+    def close(self) -> None:
+        for listener in self.listeners:
+            listener.undeclare()
+        self.combined.undeclare()
+        for pub in self.results:
+            pub.undeclare()
+        for pub in self.events:
+            if pub is not None:
+                pub.undeclare()
+
+
 class ClassifierService(Service):
-    """One primitive's classifier over every joint stream it hears; see the module docstring."""
+    """The hosted primitives' recognizers over every joint stream heard; see the module docstring."""
 
     name = "classifier"
 
-    def __init__(self, config: ClassifierConfig, classifier) -> None:
+    def __init__(self, config: ClassifierConfig, vocabulary: Vocabulary) -> None:
         if config.instance is None and config.group is None:
-            config.instance = classifier.primitive.name  # one process per primitive (replicas: host-pid)
+            config.instance = default_instance(config, vocabulary.primitives)  # replicas: host-pid
         super().__init__(config)
         self.cfg = config
-        self.clf = classifier
-        self.primitive = classifier.primitive.name
-        self.mapper = LayoutMapper(classifier.dofs)
+        self.vocab = vocabulary
+        self.primitives = vocabulary.primitives
+        self.mapper = LayoutMapper(vocabulary.dof_names)  # one decode into every recognizer's columns
         self.table = StreamTable(config.max_streams, config.stream_timeout_s)
         self._lock = threading.Lock()  # worker threads vs. stats/expiry in the main thread
         self._subs: list[zenoh.Subscriber] = []
         self._workers: list[threading.Thread] = []
         self._rate_mark = (time.monotonic(), 0)
         self._congestion = zenoh.CongestionControl.BLOCK if config.block_results else zenoh.CongestionControl.DROP
+        self._always = config.per_primitive == "always"
+        self._n = vocabulary.n or 1
         self.shares = None  # shared.shares.StreamShares with --group
-        for name in ("frames_in", "frames_classified", "results_published", "events_published", "dropped"):
+        for name in ("frames_in", "frames_classified", "batches_published", "results_published", "events_published",
+                     "dropped"):
             self.counters[name] = 0
+        for p in self.primitives:
+            self.counters[f"results_published.{p}"] = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        self.clf.batch(np.zeros((self.clf.n, len(self.clf.dofs))))  # load/compile the numba code before frames arrive
         if self.cfg.group is not None:
             from shared.shares import StreamShares
 
@@ -154,8 +260,8 @@ class ClassifierService(Service):
             worker = threading.Thread(target=self._drain, args=(sub.handler, key), name=f"classify:{key}", daemon=True)
             self._workers.append(worker)
             worker.start()
-        self.log.info("classifying %s (%d DOF, n=%d, ε=%.3g°, threshold=%.3g) on %s", self.primitive,
-                      len(self.clf.dofs), self.cfg.n, self.cfg.epsilon_deg, self.cfg.threshold,
+        kinds = "; ".join(f"{kind}: {', '.join(names)}" for kind, names in self.vocab.kinds.items())
+        self.log.info("recognizing %s (model %s, %d DOF) on %s", kinds, self.vocab.model, len(self.vocab.dof_names),
                       ", ".join(self.cfg.subscribe))
 
     def step(self) -> float:
@@ -187,9 +293,9 @@ class ClassifierService(Service):
 
     @staticmethod
     def _release(state: StreamState) -> None:
-        for handle in state.extra.values():
-            if isinstance(handle, zenoh.Publisher):
-                handle.undeclare()
+        out: Outputs | None = state.extra.get("out")
+        if out is not None:
+            out.close()
 
     def publish_stats(self) -> None:
         with self._lock:
@@ -237,19 +343,30 @@ class ClassifierService(Service):
             return state
         try:
             source, stream = keys.stream_of(key)
-            result_key = keys.recognition(source, stream, self.primitive)
+            combined_key = keys.recognition_batch(source, stream)
+            result_keys = [keys.recognition(source, stream, p) for p in self.primitives]
         except ValueError as exc:
             self.report_error("bad_key", f"cannot name results for {key!r}: {exc}", key)
             return None
-        state = StreamState(source, stream, self.clf.new_stream())
+        state = StreamState(source, stream, self.vocab.new_stream())
         if not self.table.add(key, state):
             self.report_error("too_many_streams", f"already tracking {self.cfg.max_streams} streams; "
                               f"{key} is ignored until one goes idle", key)
             return None
-        state.extra["encoder"] = ResultEncoder(source, stream, self.primitive, self.clf.n)
-        state.extra["results"] = self.session.declare_publisher(result_key, congestion_control=self._congestion,
-                                                                encoding=json_encoding(RecognitionResult))
-        state.extra["events_key"] = keys.recognition_events(source, stream, self.primitive)
+        declare = self.session.declare_publisher
+        state.extra["out"] = Outputs(
+            batch=BatchEncoder(source, stream, self.instance, self.vocab.model, self.primitives,
+                               self.vocab.adverbs if self.vocab.estimates else None),
+            combined=declare(combined_key, congestion_control=self._congestion, encoding=json_encoding(RecognitionBatch)),
+            encoders=[ResultEncoder(source, stream, p, self._n) for p in self.primitives],
+            results=[declare(k, congestion_control=self._congestion, encoding=json_encoding(RecognitionResult))
+                     for k in result_keys],
+            events=[None] * len(self.primitives),
+            events_keys=[k + "/events" for k in result_keys],
+            decision=np.zeros(len(self.primitives), dtype=bool),
+            wanted=[True] * len(self.primitives))
+        if not self._always:
+            state.extra["out"].watch_matching()
         self.log.info("new stream %s/%s", source, stream)
         return state
 
@@ -257,7 +374,7 @@ class ClassifierService(Service):
         if self.shares is not None and not self.shares.owns(key):
             self.counters["frames_not_ours"] += len(payloads)  # another replica of the group classifies them
             gone = self.table.pop(key)
-            if gone is not None:  # it was ours: a fresh window if it comes back
+            if gone is not None:  # it was ours: a fresh state if it comes back
                 self._release(gone)
             return
         state = self._stream(key)
@@ -274,7 +391,7 @@ class ClassifierService(Service):
     def _reset(self, key: str, state: StreamState, seq: int, stamp: float) -> None:
         self.report_error("time_backwards", f"time went back from {state.last_stamp!r} s to {stamp!r} s "
                           f"(seq {seq}): stream state reset", key)
-        self.clf.reset(state.recognizer)
+        self.vocab.reset(state.recognizer)
         state.frames = 0
         state.resets += 1
 
@@ -301,34 +418,14 @@ class ClassifierService(Service):
             state.dropped += missing
             self.counters["dropped"] += missing
         self._count_jumps(key, state, state.seq_jumps - jumps, seq)
-        r = self.clf.push(state.recognizer, q)
+        res = self.vocab.push(state.recognizer, q, stamp)
         state.last_seq, state.last_stamp = seq, stamp
         state.frames += 1
         self.counters["frames_classified"] += 1
-        if not (math.isfinite(r.log_likelihood_ratio) and math.isfinite(r.phase)):
-            self.report_error("internal", "classifier returned non-finite values; result withheld", key)
-            return
-        enc: ResultEncoder = state.extra["encoder"]
-        changed = r.decision != state.decision
-        if changed or state.frames % self.cfg.publish_every == 0:
-            state.extra["results"].put(enc.result(seq, stamp, r.probability, r.log_likelihood_ratio, r.decision,
-                                                  r.phase, state.frames))
-            self.counters["results_published"] += 1
-        if changed:
-            state.decision = r.decision
-            self._event(state, enc.event(seq, stamp, r.decision, r.probability))
-
-    def _event(self, state: StreamState, payload: bytes) -> None:
-        events = state.extra.get("events")
-        if events is None:
-            events = state.extra["events"] = self.session.declare_publisher(state.extra["events_key"],
-                                                                            congestion_control=self._congestion,
-                                                                            encoding=json_encoding(DecisionEvent))
-        events.put(payload)
-        self.counters["events_published"] += 1
+        self._publish(key, state, np.array([seq], dtype=np.int64), np.array([stamp]), res)
 
     def _block(self, key: str, state: StreamState, payloads: list[bytes]) -> None:
-        """Block path (many frames of one stream in a batch): vectorized decode, one classify call."""
+        """Block path (many frames of one stream in a batch): vectorized decode, one batch call per recognizer."""
         block = decode_block(payloads, self.mapper)
         for bad in block.bad:
             self.counters["frames_rejected"] += bad.count
@@ -344,57 +441,109 @@ class ClassifierService(Service):
         for seg in segments:
             if seg.reset:
                 self._reset(key, state, int(block.seq[seg.start]), float(block.stamp[seg.start]))
-            self._classify_block(key, state, block.seq[seg.start:seg.stop], block.stamp[seg.start:seg.stop],
-                                 block.positions[seg.start:seg.stop])
+            seq, stamp = block.seq[seg.start:seg.stop], block.stamp[seg.start:seg.stop]
+            res = self.vocab.batch(block.positions[seg.start:seg.stop], stamp, state.recognizer)
+            count = seq.shape[0]
+            state.last_seq, state.last_stamp = int(seq[-1]), float(stamp[-1])
+            state.frames += count
+            self.counters["frames_classified"] += count
+            self._publish(key, state, seq, stamp, res)
 
-    def _classify_block(self, key: str, state: StreamState, seq: np.ndarray, stamp: np.ndarray,
-                        positions: np.ndarray) -> None:
-        first_frame = state.frames + 1
-        res = self.clf.batch(positions, state.recognizer)
-        count = seq.shape[0]
-        state.last_seq, state.last_stamp = int(seq[-1]), float(stamp[-1])
-        state.frames += count
-        self.counters["frames_classified"] += count
-        if not (np.isfinite(res.log_likelihood_ratio).all() and np.isfinite(res.phase).all()):
-            self.report_error("internal", "classifier returned non-finite values; results withheld", key)
+    def _publish(self, key: str, state: StreamState, seq: np.ndarray, stamp: np.ndarray, res: Combined) -> None:
+        """The combined message, the per-primitive results (when wanted) and the decision events of T frames
+        that end at frame ``state.frames`` of the stream."""
+        if not res.finite():
+            self.report_error("internal", "recognizer returned non-finite values; results withheld", key)
             return
+        out: Outputs = state.extra["out"]
+        count = seq.shape[0]
+        first_frame = state.frames - count + 1
         decision = res.decision
-        prev = np.empty(count, dtype=bool)
-        prev[0] = state.decision
+        prev = np.empty_like(decision)
+        prev[0] = out.decision
         prev[1:] = decision[:-1]
-        changes = np.flatnonzero(decision != prev)
-        state.decision = bool(decision[-1])
+        changed = decision != prev  # (T, K)
+        out.decision[:] = decision[-1]
+        frames = np.arange(first_frame, first_frame + count)
         every = self.cfg.publish_every
-        if every == 1:
-            rows = range(count)
-        else:
-            frames = np.arange(first_frame, first_frame + count)
-            rows = np.union1d(np.flatnonzero(frames % every == 0), changes).tolist()
-        enc: ResultEncoder = state.extra["encoder"]
-        put = state.extra["results"].put
-        seq_l, stamp_l, prob_l, llr_l, dec_l, phase_l = (seq.tolist(), stamp.tolist(), res.probability.tolist(),
-                                                         res.log_likelihood_ratio.tolist(), decision.tolist(),
-                                                         res.phase.tolist())
-        result = enc.result
-        for i in rows:
-            put(result(seq_l[i], stamp_l[i], prob_l[i], llr_l[i], dec_l[i], phase_l[i], first_frame + i))
-        self.counters["results_published"] += len(rows)
-        for i in changes.tolist():
-            self._event(state, enc.event(seq_l[i], stamp_l[i], dec_l[i], prob_l[i]))
+        on_schedule = (frames % every == 0) if every > 1 else None
+        rows = None if every == 1 else np.flatnonzero(on_schedule | changed.any(axis=1))
+        probability = np.clip(res.probability, 0.0, 1.0)  # rounding never leaves [0, 1] in a message
+        if rows is None or rows.size:
+            sel = slice(None) if rows is None else rows
+            for message in out.batch.encode(seq[sel], stamp[sel], frames[sel], probability[sel],
+                                            res.log_likelihood_ratio[sel], decision[sel], res.phase[sel],
+                                            None if res.mixing is None else res.mixing[sel],
+                                            None if res.duration is None else res.duration[sel]):
+                out.combined.put(message)
+                self.counters["batches_published"] += 1
+        self._per_primitive(state, out, seq, stamp, frames, probability, res, changed, on_schedule)
+
+    def _per_primitive(self, state: StreamState, out: Outputs, seq, stamp, frames, probability, res: Combined,
+                       changed: np.ndarray, on_schedule: np.ndarray | None) -> None:
+        seq_l, stamp_l, frames_l = seq.tolist(), stamp.tolist(), frames.tolist()
+        estimates = res.mixing is not None
+        for j, primitive in enumerate(self.primitives):
+            changes = np.flatnonzero(changed[:, j]).tolist()
+            pub = out.results[j]
+            if out.wanted[j]:
+                rows = range(len(seq_l)) if on_schedule is None else np.flatnonzero(on_schedule | changed[:, j]).tolist()
+                p_l, llr_l = probability[:, j].tolist(), res.log_likelihood_ratio[:, j].tolist()
+                d_l, ph_l = res.decision[:, j].tolist(), res.phase[:, j].tolist()
+                enc, put = out.encoders[j], pub.put
+                if estimates:
+                    size = self.vocab.adverbs[j]
+                    mix, dur = res.mixing[:, j, :size], res.duration[:, j]
+                    ok = np.isfinite(mix).all(axis=1) & np.isfinite(dur)
+                    mix_l, dur_l, ok_l = mix.tolist(), dur.tolist(), ok.tolist()
+                    for i in rows:
+                        put(enc.result_estimates(seq_l[i], stamp_l[i], p_l[i], llr_l[i], d_l[i], ph_l[i], frames_l[i],
+                                                 mix_l[i] if ok_l[i] else None, dur_l[i] if ok_l[i] else None))
+                else:
+                    result = enc.result
+                    for i in rows:
+                        put(result(seq_l[i], stamp_l[i], p_l[i], llr_l[i], d_l[i], ph_l[i], frames_l[i]))
+                self.counters["results_published"] += len(rows)
+                self.counters[f"results_published.{primitive}"] += len(rows)
+            if changes:
+                self._events(out, j, [out.encoders[j].event(seq_l[i], stamp_l[i], bool(res.decision[i, j]),
+                                                            float(probability[i, j])) for i in changes])
+
+    def _events(self, out: Outputs, j: int, payloads: list[bytes]) -> None:
+        events = out.events[j]
+        if events is None:
+            events = out.events[j] = self.session.declare_publisher(out.events_keys[j], congestion_control=self._congestion,
+                                                                    encoding=json_encoding(DecisionEvent))
+        for payload in payloads:
+            events.put(payload)
+        self.counters["events_published"] += len(payloads)
+        self.counters[f"events_published.{self.primitives[j]}"] += len(payloads)
+
+
+def load_primitives(names: Sequence[str]) -> list[Primitive]:
+    """The primitive files of ``names`` (names in models/primitives or paths); PrimitiveFileError names the bad one."""
+    prims = [Primitive.load(resolve_primitive(name)) for name in names]
+    seen: dict[str, str] = {}
+    for arg, p in zip(names, prims):
+        if p.name in seen:
+            raise PrimitiveFileError(f"{arg} and {seen[p.name]} are both the primitive {p.name!r}")
+        seen[p.name] = arg
+    return prims
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(ClassifierConfig, argv, prog="ares classify")
     try:
-        primitive = Primitive.load(resolve_primitive(cfg.primitive))
+        primitives = load_primitives(cfg.primitive_args)
     except PrimitiveFileError as exc:
         print(f"ares classify: {exc}", file=sys.stderr)
         return 2
+    names = ", ".join(p.name for p in primitives)
     try:
-        with slow_step(f"loading the recognition kernels and {primitive.name}'s tables (the first run on this machine "
+        with slow_step(f"loading the recognition kernels and the tables of {names} (the first run on this machine "
                        "compiles the kernels, about a minute, and builds the tables, seconds; both are cached)"):
-            clf = build_classifier(primitive, cfg)
-    except ValueError as exc:  # e.g. a setting the recognition core rejects
-        print(f"ares classify: cannot build the classifier of {primitive.name}: {exc}", file=sys.stderr)
+            vocab = build_vocabulary(primitives, cfg)
+    except (ValueError, TypeError) as exc:  # e.g. a setting or option the recognition core rejects
+        print(f"ares classify: cannot build the {cfg.model} recognizer of {names}: {exc}", file=sys.stderr)
         return 2
-    return ClassifierService(cfg, clf).run()
+    return ClassifierService(cfg, vocab).run()

@@ -120,6 +120,18 @@ class PaperRecognizer:
         for c, s in zip(self.classifiers, state):
             c.reset(s)
 
+    def push(self, state: list, frame: np.ndarray, time: float) -> RecognizerOutput:
+        """One frame (len(dof_names),) rad, incrementally (``time`` unused): :meth:`batch`'s results
+        for it, as (k,) arrays (``mixing``/``duration`` None: the model has no such estimate)."""
+        q = np.asarray(frame, dtype=np.float64)
+        if q.shape != (len(self.dof_names),):
+            from shared.recognition.classifier import RecognitionInputError
+
+            raise RecognitionInputError(f"frame must have shape ({len(self.dof_names)},), got {q.shape}")
+        rows = [clf.push(st, q[cols]) for clf, cols, st in zip(self.classifiers, self._columns, state)]
+        return RecognizerOutput(np.array([r.probability for r in rows]), np.array([r.decision for r in rows]),
+                                np.array([r.phase for r in rows]), np.array([r.log_likelihood_ratio for r in rows]))
+
     def batch(self, frames: np.ndarray, times: np.ndarray, state: list | None = None) -> RecognizerOutput:
         arr, _ = check_frames(frames, times, len(self.dof_names), self.dof_names)
         state = self.new_stream() if state is None else state

@@ -11,6 +11,7 @@ import pytest
 import zenoh
 
 from services.classifier.main import ClassifierConfig, ClassifierService, main as classify_main
+from services.classifier.vocabulary import Vocabulary
 from shared import ares, keys
 from shared.codec import JointState, decode_message, encode_joint_state
 from shared.messages import DecisionEvent, ErrorReport, RecognitionResult, ServiceStats
@@ -35,6 +36,12 @@ def hook() -> Primitive:
 @pytest.fixture(scope="module")
 def jab_classifier(jab) -> Classifier:
     return Classifier(jab, n=2)
+
+
+@pytest.fixture(scope="module")
+def jab_paper(jab) -> Vocabulary:
+    """The service's paper-model path (§V): its results must equal the Classifier's, exactly."""
+    return Vocabulary("paper", [jab], n=2)
 
 
 def performance(primitive: Primitive, frames: int = 60, exemplar: int = 0) -> np.ndarray:
@@ -70,11 +77,11 @@ class Collector:
 
 
 @pytest.fixture
-def service(router, jab_classifier):
+def service(router, jab_paper):
     # block_results: these tests count every result; with the default DROP a loaded machine may drop some
-    cfg = ClassifierConfig(primitive="jab", connect=[router], stats_period_s=0.2, subscribe=["mocap/*/joint_states"],
-                           block_results=True)
-    svc = ClassifierService(cfg, jab_classifier)
+    cfg = ClassifierConfig(primitive="jab", model="paper", connect=[router], stats_period_s=0.2,
+                           subscribe=["mocap/*/joint_states"], block_results=True)
+    svc = ClassifierService(cfg, jab_paper)
     thread = threading.Thread(target=svc.run, name="classifier-under-test", daemon=True)
     thread.start()
     assert wait_for(lambda: bool(svc._workers), timeout=30)
@@ -256,10 +263,10 @@ def test_folded_error_reports_add_up_to_what_was_rejected(bus, service):
     assert total() == 230 and service.counters["error.decode"] == 230
 
 
-def test_publish_every_decimates_but_never_hides_a_decision_change(router, bus, jab, hook, jab_classifier):
-    cfg = ClassifierConfig(primitive="jab", connect=[router], stats_period_s=0.5, subscribe=["mocap/*/joint_states"],
-                           publish_every=10, instance="decimated", block_results=True)
-    svc = ClassifierService(cfg, jab_classifier)
+def test_publish_every_decimates_but_never_hides_a_decision_change(router, bus, jab, hook, jab_classifier, jab_paper):
+    cfg = ClassifierConfig(primitive="jab", model="paper", connect=[router], stats_period_s=0.5,
+                           subscribe=["mocap/*/joint_states"], publish_every=10, instance="decimated", block_results=True)
+    svc = ClassifierService(cfg, jab_paper)
     thread = threading.Thread(target=svc.run, daemon=True)
     thread.start()
     try:
@@ -295,17 +302,26 @@ def test_bad_primitive_and_config_are_clear_errors(capsys):
 
 @pytest.mark.slow
 def test_classifier_process_classifies_and_exits_0_on_sigterm(bus, router, spawn, jab):
-    """Multi-process: `python -m services.classifier jab` as users run it."""
+    """Multi-process: `python -m services.classifier jab` as users run it (the default, tracking model)."""
+    from shared.recognition.synthetic import Step, body_stream
+    from shared.messages import RecognitionBatch
+
     alive: set[str] = set()
     bus.liveliness().declare_subscriber("service/classifier/**", lambda s: (
         alive.add if s.kind == zenoh.SampleKind.PUT else alive.discard)(str(s.key_expr)), history=True)
     results = Collector(bus, "recognition/robot/*/jab", RecognitionResult)
+    combined = Collector(bus, "recognition/robot/*", RecognitionBatch)
     proc = spawn("-m", "services.classifier", "jab", "--connect", router, "--stats-period-s", "0.2", "--block-results")
     assert wait_for(lambda: "service/classifier/jab" in alive, timeout=60), proc.output()
     pub = publisher(bus, keys.joint_states("ares"))
-    for i, q in enumerate(performance(jab, 30)):
-        pub.put(payload(q, i))
-    assert wait_for(lambda: len(results.items) == 30, timeout=20)
+    q, t, labels = body_stream([jab], [Step("hold", 0.2), Step("move", float(jab.durations.mean()), 0,
+                                                                 tuple(jab.exemplar_adverbs.mean(axis=0)))])
+    for i in range(len(q)):
+        pub.put(payload(q[i], i, stamp=float(t[i])))
+    assert wait_for(lambda: len(results.items) == len(q) and sum(len(m.seq) for _, m in combined.items) == len(q),
+                    timeout=20)
     assert results.items[-1][0] == "recognition/robot/ares/jab" and results.items[-1][1].decision
+    assert not any(r.decision for _, r in results.items[:15])  # at the guard
+    assert combined.items[-1][0] == "recognition/robot/ares" and combined.items[-1][1].primitives == ["jab"]
     assert proc.terminate() == 0
     assert wait_for(lambda: "service/classifier/jab" not in alive, timeout=20)
