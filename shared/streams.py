@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+from json.encoder import c_make_encoder, encode_basestring_ascii
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -386,33 +387,40 @@ class ResultEncoder:
                          phase: float, frames: int, mixing: list[float] | None, duration_s: float | None) -> bytes:
         """:meth:`result` with the model's estimates (``mixing``, ``duration_s``; None: not probable enough)."""
         body = self._result % (seq, stamp, probability, llr, "true" if decision else "false", phase, frames)
-        return (body[:-1] + ',"mixing":' + ("null" if mixing is None else _JSON.encode(mixing))
+        return (body[:-1] + ',"mixing":' + ("null" if mixing is None else to_json(mixing))
                 + ',"duration_s":' + ("null" if duration_s is None else repr(duration_s)) + "}").encode()
 
     def event(self, seq: int, stamp: float, decision: bool, probability: float) -> bytes:
         return (self._event % (seq, stamp, "true" if decision else "false", probability)).encode()
 
 
-#: Compact JSON, C encoder, and never NaN/Infinity (pydantic would reject them: a bug must not ship).
-_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+def _no_default(value: object) -> object:
+    raise TypeError(f"not JSON: {type(value).__name__}")
 
 
-def _nullable_rows(values: np.ndarray, finite: np.ndarray) -> list:
-    """``values.tolist()`` with None where ``finite`` (the first two axes' shape) is False."""
-    rows = values.tolist()
-    if not finite.all():
-        for i, j in np.argwhere(~finite).tolist():
-            rows[i][j] = None
-    return rows
+# Compact JSON through the C encoder, made once (json.dumps builds one per call, a few µs), never
+# NaN/Infinity (pydantic would reject them: a bug must not ship).
+_C_JSON = c_make_encoder(None, _no_default, encode_basestring_ascii, None, ":", ",", False, False, False)
+
+
+def to_json(value: object) -> str:
+    """Compact JSON of lists/dicts of numbers, bools, None and strings; ValueError on NaN or infinity."""
+    return "".join(_C_JSON(value, 0))
+
+
+def _nullable(rows: list, finite: list) -> list:
+    """``rows`` [frame][primitive] with None where ``finite`` [frame][primitive] is False."""
+    return [[v if ok else None for v, ok in zip(r, f)] for r, f in zip(rows, finite)]
 
 
 class BatchEncoder:
     """Cheap JSON for one stream's :class:`~shared.messages.RecognitionBatch` (decodes equal to the
     pydantic model, tested), numbering the messages 1, 2, 3, … (``counter``).
 
-    Arrays go through one C-encoded ``json`` call each (not a per-value Python format), and a run
-    longer than ``rows_per_message`` goes out as several messages, so none exceeds
-    ``limits.MAX_JSON_BYTES``.
+    The varying part of a message is one C-encoded ``json`` call (no pydantic, no per-value Python
+    format), and a run longer than ``rows_per_message`` goes out as several messages, so none
+    exceeds ``limits.MAX_JSON_BYTES``.
     """
 
     def __init__(self, source: str, stream: str, instance: str, model: str, primitives: Sequence[str],
@@ -420,48 +428,50 @@ class BatchEncoder:
         self.primitives = tuple(primitives)
         self.adverbs = None if adverbs is None else tuple(int(a) for a in adverbs)
         self._head = json.dumps({"source": source, "stream": stream, "instance": instance, "model": model,
-                                 "primitives": list(self.primitives)}, separators=(",", ":"))[:-1]
+                                 "primitives": list(self.primitives)}, separators=(",", ":"))[:-1] + ","
         k = len(self.primitives)
         per_frame = 60 + k * (100 + 25 * max(self.adverbs or (0,)))  # bytes a frame takes at most, roughly
         self.rows_per_message = max(1, min(limits.MAX_BATCH_FRAMES, (limits.MAX_JSON_BYTES // 2) // per_frame))
+        self._uniform = self.adverbs is None or len(set(self.adverbs)) == 1
         self.counter = 0  # messages sent so far
 
     def encode(self, seq: np.ndarray, stamp: np.ndarray, frames: np.ndarray, probability: np.ndarray,
                log_likelihood_ratio: np.ndarray, decision: np.ndarray, phase: np.ndarray,
                mixing: np.ndarray | None = None, duration: np.ndarray | None = None) -> list[bytes]:
         """Messages for T frames: ``seq``, ``stamp``, ``frames`` (T,), the rest (T, k); ``mixing``
-        (T, k, ≥ S) and ``duration`` (T, k) with NaN where the model has no estimate. Values must be
-        finite (else ValueError: the caller withholds the batch)."""
+        (T, k, ≥ S) and ``duration`` (T, k) with NaN where the model has no estimate (both null
+        there). Values must be finite (else ValueError: the caller withholds the batch)."""
         out = []
         step = self.rows_per_message
         for a in range(0, len(seq), step):
             b = a + step
             self.counter += 1
-            parts = [self._head, ',"counter":', str(self.counter),
-                     ',"seq":', _JSON.encode(seq[a:b].tolist()),
-                     ',"stamp":', _JSON.encode(stamp[a:b].tolist()),
-                     ',"frames":', _JSON.encode(frames[a:b].tolist()),
-                     ',"probability":', _JSON.encode(probability[a:b].tolist()),
-                     ',"log_likelihood_ratio":', _JSON.encode(log_likelihood_ratio[a:b].tolist()),
-                     ',"decision":', _JSON.encode(decision[a:b].tolist()),
-                     ',"phase":', _JSON.encode(phase[a:b].tolist())]
+            body = {"counter": self.counter, "seq": seq[a:b].tolist(), "stamp": stamp[a:b].tolist(),
+                    "frames": frames[a:b].tolist(), "probability": probability[a:b].tolist(),
+                    "log_likelihood_ratio": log_likelihood_ratio[a:b].tolist(), "decision": decision[a:b].tolist(),
+                    "phase": phase[a:b].tolist()}
             if mixing is not None:
-                parts += [',"mixing":', _JSON.encode(self._mixing(mixing[a:b]))]
-            if duration is not None:
+                mix, ok = self._mixing(mixing[a:b], None if duration is None else duration[a:b])
+                body["mixing"] = _nullable(mix, ok)
+                if duration is not None:
+                    body["duration_s"] = _nullable(duration[a:b].tolist(), ok)
+            elif duration is not None:
                 d = duration[a:b]
-                parts += [',"duration_s":', _JSON.encode(_nullable_rows(d, np.isfinite(d)))]
-            parts.append("}")
-            out.append("".join(parts).encode())
+                body["duration_s"] = _nullable(d.tolist(), np.isfinite(d).tolist())
+            out.append((self._head + to_json(body)[1:]).encode())
         return out
 
-    def _mixing(self, mixing: np.ndarray) -> list:
+    def _mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, list]:
+        """Each primitive's mixing rows (its own adverb count) and where it has an estimate at all."""
         sizes = self.adverbs or (mixing.shape[2],) * mixing.shape[1]
-        if all(s == sizes[0] for s in sizes):
+        if self._uniform:
             m = mixing[:, :, :sizes[0]]
-            return _nullable_rows(m, np.isfinite(m).all(axis=2))
-        columns = [mixing[:, j, :s] for j, s in enumerate(sizes)]
-        rows = [list(r) for r in zip(*(c.tolist() for c in columns))]
-        for j, c in enumerate(columns):
-            for i in np.flatnonzero(~np.isfinite(c).all(axis=1)).tolist():
-                rows[i][j] = None
-        return rows
+            ok = np.isfinite(m).all(axis=2)
+            rows = m.tolist()
+        else:
+            cols = [mixing[:, j, :s] for j, s in enumerate(sizes)]
+            ok = np.stack([np.isfinite(c).all(axis=1) for c in cols], axis=1)
+            rows = [list(r) for r in zip(*(c.tolist() for c in cols))]
+        if duration is not None:
+            ok &= np.isfinite(duration)
+        return rows, ok.tolist()

@@ -25,6 +25,7 @@ Run: ``ares classify --all --connect tcp/127.0.0.1:7447`` · ``ares classify jab
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -451,63 +452,76 @@ class ClassifierService(Service):
 
     def _publish(self, key: str, state: StreamState, seq: np.ndarray, stamp: np.ndarray, res: Combined) -> None:
         """The combined message, the per-primitive results (when wanted) and the decision events of T frames
-        that end at frame ``state.frames`` of the stream."""
-        if not res.finite():
+        that end at frame ``state.frames`` of the stream. Few numpy calls: at a frame a batch, each costs."""
+        probability, llr, phase, decision = res.probability, res.log_likelihood_ratio, res.phase, res.decision
+        # one reduction for all three (values are bounded, so the sum is finite exactly when they all are)
+        if not math.isfinite(float(probability.sum() + llr.sum() + phase.sum())):
             self.report_error("internal", "recognizer returned non-finite values; results withheld", key)
             return
+        if float(probability.max()) > 1.0:
+            probability = np.minimum(probability, 1.0)  # rounding never leaves [0, 1] in a message
         out: Outputs = state.extra["out"]
         count = seq.shape[0]
         first_frame = state.frames - count + 1
-        decision = res.decision
-        prev = np.empty_like(decision)
-        prev[0] = out.decision
-        prev[1:] = decision[:-1]
-        changed = decision != prev  # (T, K)
+        if count == 1:
+            changed = decision != out.decision  # (1, K), broadcast
+        else:
+            changed = np.empty_like(decision)
+            changed[0] = decision[0] != out.decision
+            np.not_equal(decision[1:], decision[:-1], out=changed[1:])
         out.decision[:] = decision[-1]
         frames = np.arange(first_frame, first_frame + count)
         every = self.cfg.publish_every
-        on_schedule = (frames % every == 0) if every > 1 else None
-        rows = None if every == 1 else np.flatnonzero(on_schedule | changed.any(axis=1))
-        probability = np.clip(res.probability, 0.0, 1.0)  # rounding never leaves [0, 1] in a message
-        if rows is None or rows.size:
-            sel = slice(None) if rows is None else rows
-            for message in out.batch.encode(seq[sel], stamp[sel], frames[sel], probability[sel],
-                                            res.log_likelihood_ratio[sel], decision[sel], res.phase[sel],
+        on_schedule = None if every == 1 else frames % every == 0
+        if on_schedule is None:
+            sel = slice(None)
+        else:
+            sel = np.flatnonzero(on_schedule | changed.any(axis=1))
+            if not sel.size:
+                sel = None
+        if sel is not None:
+            for message in out.batch.encode(seq[sel], stamp[sel], frames[sel], probability[sel], llr[sel],
+                                            decision[sel], phase[sel],
                                             None if res.mixing is None else res.mixing[sel],
                                             None if res.duration is None else res.duration[sel]):
                 out.combined.put(message)
                 self.counters["batches_published"] += 1
-        self._per_primitive(state, out, seq, stamp, frames, probability, res, changed, on_schedule)
+        changes = changed.any(axis=0).tolist()  # (K,) which primitives' decisions changed in these frames
+        if any(out.wanted) or any(changes):
+            self._per_primitive(out, seq, stamp, frames, probability, res, changed, changes, on_schedule)
 
-    def _per_primitive(self, state: StreamState, out: Outputs, seq, stamp, frames, probability, res: Combined,
-                       changed: np.ndarray, on_schedule: np.ndarray | None) -> None:
+    def _per_primitive(self, out: Outputs, seq, stamp, frames, probability, res: Combined, changed: np.ndarray,
+                       changes: list[bool], on_schedule: np.ndarray | None) -> None:
         seq_l, stamp_l, frames_l = seq.tolist(), stamp.tolist(), frames.tolist()
-        estimates = res.mixing is not None
+        prob_c, dec_c = probability.T.tolist(), res.decision.T.tolist()  # per primitive
+        llr_c = phase_c = None
+        everything = range(len(seq_l))
         for j, primitive in enumerate(self.primitives):
-            changes = np.flatnonzero(changed[:, j]).tolist()
-            pub = out.results[j]
             if out.wanted[j]:
-                rows = range(len(seq_l)) if on_schedule is None else np.flatnonzero(on_schedule | changed[:, j]).tolist()
-                p_l, llr_l = probability[:, j].tolist(), res.log_likelihood_ratio[:, j].tolist()
-                d_l, ph_l = res.decision[:, j].tolist(), res.phase[:, j].tolist()
-                enc, put = out.encoders[j], pub.put
-                if estimates:
-                    size = self.vocab.adverbs[j]
-                    mix, dur = res.mixing[:, j, :size], res.duration[:, j]
-                    ok = np.isfinite(mix).all(axis=1) & np.isfinite(dur)
-                    mix_l, dur_l, ok_l = mix.tolist(), dur.tolist(), ok.tolist()
+                if llr_c is None:
+                    llr_c, phase_c = res.log_likelihood_ratio.T.tolist(), res.phase.T.tolist()
+                rows = everything if on_schedule is None else np.flatnonzero(on_schedule | changed[:, j]).tolist()
+                p_l, llr_l, d_l, ph_l = prob_c[j], llr_c[j], dec_c[j], phase_c[j]
+                enc, put = out.encoders[j], out.results[j].put
+                if res.mixing is not None:
+                    mix = res.mixing[:, j, :self.vocab.adverbs[j]]
+                    dur = res.duration[:, j]
+                    ok_l = (np.isfinite(mix).all(axis=1) & np.isfinite(dur)).tolist()
+                    mix_l, dur_l = mix.tolist(), dur.tolist()
                     for i in rows:
+                        ok = ok_l[i]
                         put(enc.result_estimates(seq_l[i], stamp_l[i], p_l[i], llr_l[i], d_l[i], ph_l[i], frames_l[i],
-                                                 mix_l[i] if ok_l[i] else None, dur_l[i] if ok_l[i] else None))
+                                                 mix_l[i] if ok else None, dur_l[i] if ok else None))
                 else:
                     result = enc.result
                     for i in rows:
                         put(result(seq_l[i], stamp_l[i], p_l[i], llr_l[i], d_l[i], ph_l[i], frames_l[i]))
                 self.counters["results_published"] += len(rows)
                 self.counters[f"results_published.{primitive}"] += len(rows)
-            if changes:
-                self._events(out, j, [out.encoders[j].event(seq_l[i], stamp_l[i], bool(res.decision[i, j]),
-                                                            float(probability[i, j])) for i in changes])
+            if changes[j]:
+                enc = out.encoders[j]
+                self._events(out, j, [enc.event(seq_l[i], stamp_l[i], dec_c[j][i], prob_c[j][i])
+                                      for i in np.flatnonzero(changed[:, j]).tolist()])
 
     def _events(self, out: Outputs, j: int, payloads: list[bytes]) -> None:
         events = out.events[j]
