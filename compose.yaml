@@ -2,7 +2,7 @@
 # and every service in its own container, all from the one project image (Dockerfile), each a
 # Zenoh client of the router. docs/deploy.md: the layout, spreading it over machines, recordings.
 #
-#   docker compose up -d --build           # router, simulator, controller, a classifier per primitive, recorder
+#   docker compose up -d --build           # router, simulator, controller, the classifier, recorder
 #   docker compose run --rm ares perform jab --target 0.56 0.15 1.47 --wait
 #   docker compose run --rm ares watch
 #   docker compose --profile replay up replayer     # a human punch from the mocap folder
@@ -53,26 +53,12 @@ services:
     <<: *service
     command: ["controller"]
 
-  # One classifier per primitive; `docker compose up --scale classifier-jab=3` runs three that share the
+  # One classifier process for every primitive (measured faster than a process per primitive:
+  # docs/classifier-service.md); `docker compose up --scale classifier=3` runs three that share the
   # streams (--group: each stream is classified by one of them; docs/deploy.md).
-  classifier-jab:
+  classifier:
     <<: *service
-    command: ["classify", "jab", "--group", "jab"]
-  classifier-hook:
-    <<: *service
-    command: ["classify", "hook", "--group", "hook"]
-  classifier-elbow:
-    <<: *service
-    command: ["classify", "elbow", "--group", "elbow"]
-  classifier-shield:
-    <<: *service
-    command: ["classify", "shield", "--group", "shield"]
-  classifier-uppercut:
-    <<: *service
-    command: ["classify", "uppercut", "--group", "uppercut"]
-  classifier-punch:
-    <<: *service
-    command: ["classify", "punch", "--group", "punch"]
+    command: ["classify", "--all", "--group", "classifiers"]
 
   recorder:
     <<: *service

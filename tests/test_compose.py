@@ -17,7 +17,6 @@ import yaml
 import zenoh
 
 from services.cli import COMMANDS, main
-from shared.primitive import primitive_names
 from tests.conftest import REPO
 
 COMPOSE = REPO / "compose.yaml"
@@ -102,10 +101,11 @@ def test_every_service_runs_a_real_command_as_a_client_of_the_router(compose, ca
         assert service["restart"] == expected, name
         assert service["image"] == f"ares-primitives:{version('ares-primitives')}"
     classifiers = [s for s in services.values() if s["command"][0] == "classify"]
-    assert sorted(s["command"][1] for s in classifiers) == primitive_names()  # one per primitive, none left out
-    for service in classifiers:  # scalable: replicas (docker compose up --scale) share the streams
-        cfg = resolved_config(capsys, monkeypatch, service["command"], environment(service))
-        assert cfg["group"] == cfg["primitive"] and cfg["instance"] is None  # unique per container: host-pid
+    assert len(classifiers) == 1  # one process hosts every primitive (docs/classifier-service.md)
+    cfg = resolved_config(capsys, monkeypatch, classifiers[0]["command"], environment(classifiers[0]))
+    assert cfg["all"] and cfg["primitive"] == []  # every primitive in models/primitives, none left out
+    # scalable: replicas (docker compose up --scale) share the streams; unique per container: host-pid
+    assert cfg["group"] == "classifiers" and cfg["instance"] is None
 
 
 def test_the_router_is_the_official_image_with_its_config_mounted_and_bound_to_loopback(compose):

@@ -1,11 +1,15 @@
 """The primitives one classifier process hosts: a recognizer per kind, one set of input columns.
 
 A process classifying several primitives decodes each frame once, into the union of the columns
-its recognizers need, and runs every recognizer on its columns. Primitives performed by people
-(their precondition names no posture file, e.g. a punch fitted from motion capture; see
-docs/recognition.md) go in a recognizer of their own, as the evaluation does: a filter mixing
-them with the robot's primitives is unfair to them. Results come back as (T, K) arrays over
-``Vocabulary.primitives``, in the order they were given.
+its recognizers need, and runs every recognizer on its columns. The robot's vocabulary that
+``ares eval`` measures as one filter (:data:`JOINT_VOCABULARY`: jab, hook, elbow, shield,
+uppercut) shares one recognizer; every other primitive gets one of its own, as the evaluation
+does for the punch performed by people (its precondition names no posture file; see
+docs/recognition.md: a filter mixing them with the robot's primitives is unfair to them). A
+primitive the evaluation never measured inside that filter is not put in it either: measured
+here, adding the robot's 36-DOF ``punch`` to the five's filter took the five's recall from
+94-97 % to 0 % (the punch alone: 96 %, no false positives). Results come back as (T, K) arrays
+over ``Vocabulary.primitives``, in the order they were given.
 
 Usage::
 
@@ -29,11 +33,21 @@ from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.recognition.recognizer import make_recognizer, select_columns
 
 ROBOT, PEOPLE = "robot", "people"
+#: The robot primitives recognized by one filter together (shared.evaluation's ROBOT_PRIMITIVES,
+#: the vocabulary its figures are for).
+JOINT_VOCABULARY = ("jab", "hook", "elbow", "shield", "uppercut")
 
 
 def kind_of(primitive: Primitive, posture_dir: Path = PRIMITIVES_DIR) -> str:
     """``people`` when the precondition names no posture file (fitted from motion capture), else ``robot``."""
     return ROBOT if (Path(posture_dir) / f"{primitive.precondition.posture}.json").is_file() else PEOPLE
+
+
+def recognizer_of(primitive: Primitive, posture_dir: Path = PRIMITIVES_DIR) -> str:
+    """Which recognizer a primitive goes in: ``robot`` (the joint vocabulary's filter), or its own,
+    named ``{kind}:{name}`` (people's primitives, and robot primitives outside the joint vocabulary)."""
+    kind = kind_of(primitive, posture_dir)
+    return ROBOT if kind == ROBOT and primitive.name in JOINT_VOCABULARY else f"{kind}:{primitive.name}"
 
 
 @dataclass
@@ -67,7 +81,7 @@ class Vocabulary:
         self.adverbs = tuple(len(p.adverbs) for p in primitives)
         kinds: dict[str, list[int]] = {}
         for i, p in enumerate(primitives):
-            kinds.setdefault(kind_of(p), []).append(i)
+            kinds.setdefault(recognizer_of(p), []).append(i)
         self.kinds = {kind: tuple(self.primitives[i] for i in members) for kind, members in kinds.items()}
         self.recognizers = [make_recognizer(model, [primitives[i] for i in members], **options)
                             for members in kinds.values()]

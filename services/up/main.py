@@ -1,4 +1,4 @@
-"""``ares up``: start the stack — router, simulator, controller, one classifier per primitive, the
+"""``ares up``: start the stack — router, simulator, controller, one classifier process for the primitives, the
 recorder — and restart any service that dies, at once (docs/reliability.md). ``ares down`` stops it;
 ``ares status [--json]`` lists each service: name, instance, pid, alive (its process runs and its
 liveliness token is on the bus), restarts.
@@ -43,7 +43,7 @@ def _run_dir_field():
 class UpConfig(BusConfig):
     """Start the stack and restart any service that dies.
 
-    Runs a router, the recorder, the simulator, the controller and one classifier per primitive,
+    Runs a router, the recorder, the simulator, the controller and one classifier hosting the primitives,
     each a fork of this supervisor, and starts one again at once when it dies; Ctrl-C or SIGTERM
     (ares down) stops them in order. State and logs in --run-dir (docs/reliability.md).
 
@@ -67,7 +67,7 @@ class UpConfig(BusConfig):
     services: list[str] = field(default_factory=lambda: ["simulator", "controller", "classifier", "recorder"],
                                 metadata={"help": "which services to run: simulator controller classifier recorder"})
     primitives: list[str] = field(default_factory=lambda: list(PRIMITIVES),
-                                  metadata={"help": "one classifier per primitive"})
+                                  metadata={"help": "the primitives the classifier hosts (one process)"})
     record: str = field(default="recordings/up-{time}.mcap", metadata={
         "help": "the recorder's MCAP file ({time}: its start; each restart starts a new file)"})
     rrd: str | None = field(default=None, metadata={"help": "the recorder's .rrd file too"})
@@ -92,6 +92,11 @@ class UpConfig(BusConfig):
                 keys.chunk(p, "primitive")
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
+
+
+def classifier_instance(primitives: Sequence[str]) -> str:
+    """The classifier's instance name: the primitive's, or ``all`` for several."""
+    return primitives[0] if len(primitives) == 1 else "all"
 
 
 def specs_of(cfg: UpConfig) -> list[Spec]:
@@ -121,9 +126,10 @@ def specs_of(cfg: UpConfig) -> list[Spec]:
         journal = run_dir / "controller.journal.json"
         specs.append(Spec("controller", "controller", ("controller", *as_role("controller"), "--instance", "controller",
                                                         "--journal", str(journal))))
-    if "classifier" in cfg.services:
-        for p in cfg.primitives:
-            specs.append(Spec("classifier", p, ("classify", p, *as_role("classifier"), "--instance", p)))
+    if "classifier" in cfg.services:  # one process hosts them all (faster: docs/classifier-service.md)
+        instance = classifier_instance(cfg.primitives)
+        specs.append(Spec("classifier", instance, ("classify", *cfg.primitives, *as_role("classifier"),
+                                                   "--instance", instance)))
     return specs
 
 

@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from services.classifier.main import ClassifierConfig, ClassifierService
-from services.classifier.vocabulary import PEOPLE, ROBOT, Vocabulary, kind_of
+from services.classifier.vocabulary import JOINT_VOCABULARY, PEOPLE, ROBOT, Vocabulary, kind_of, recognizer_of
 from shared import ares, keys
 from shared.codec import JointState, decode_message, encode_joint_state
 from shared.messages import DecisionEvent, ErrorReport, RecognitionBatch, RecognitionResult
@@ -112,9 +112,14 @@ def feed(service: ClassifierService, key: str, data: list[bytes], sizes) -> None
 
 
 def test_primitives_are_grouped_by_kind(vocab, prims, people):
+    from shared.evaluation.evaluate import ROBOT_PRIMITIVES
+
+    assert JOINT_VOCABULARY == ROBOT_PRIMITIVES  # the filter the evaluation measures
     assert kind_of(prims[0]) == ROBOT and kind_of(people) == PEOPLE
-    assert vocab.kinds == {ROBOT: FIVE, PEOPLE: ("punch",)} and len(vocab.recognizers) == 2
+    assert vocab.kinds == {ROBOT: FIVE, "people:punch": ("punch",)} and len(vocab.recognizers) == 2
     assert vocab.primitives == (*FIVE, "punch") and vocab.estimates
+    robot_punch = Primitive.load(PRIMITIVES_DIR / "punch.json")  # the robot's, outside the evaluated vocabulary
+    assert kind_of(robot_punch) == ROBOT and recognizer_of(robot_punch) == "robot:punch"
 
 
 def test_one_process_equals_the_recognizers_batch_and_combined_equals_per_primitive(bus, service, vocab, prims):
