@@ -1,29 +1,34 @@
 """``ares demo``: the whole system end to end, as separate processes on one Zenoh router.
 
-It starts a router (inside this process), the MuJoCo simulator, the controller, one classifier per
-primitive and the recorder; asks the controller to perform each of the five primitives at a target
+It starts a router (inside this process), the MuJoCo simulator, the controller, one classifier
+process hosting the five primitives (``ares classify jab hook elbow shield uppercut``, the tracking
+model unless ``--model paper``) and the recorder; asks the controller to perform each of the five primitives at a target
 inside its exemplar range, each after ``--rest-s`` at the guard; replays a short piece of human
 motion capture (when ``--mocap`` names a file, by default a Bandai-Namco punch in the mocap folder,
 ``$ARES_MOCAP_DIR`` or ``../shared/mocap``, if present); then stops every process with SIGTERM and
-prints what each classifier decided, as a table and one JSON line. The MCAP and Rerun recordings
+prints what was recognized for each primitive, as a table and one JSON line. The MCAP and Rerun recordings
 land in ``--out``.
 
 The JSON line (what the end-to-end test reads):
 
 * ``movements``: per movement, the primitive, target, id, duration, how it ``ended`` and
-  ``recognized_fraction``: per classifier, the fraction of the results whose frame stamp lies in
+  ``recognized_fraction``: per primitive, the fraction of the results whose frame stamp lies in
   [started, finished] that said yes;
 * ``rest``: ``frames`` (robot frames heard at the guard: from each ``posture_achieved`` before a
-  movement to its start) and ``recognized_fraction`` per classifier over those frames;
+  movement to its start) and ``recognized_fraction`` per primitive over those frames;
 * ``robot``: ``frames_heard`` (joint_states frames this process heard from the first rest to the
-  last movement's end) and ``frames_classified`` per classifier (distinct frames with a result);
+  last movement's end) and ``frames_classified`` per primitive (distinct frames with a result);
 * ``mocap`` (or null): ``file``, ``exit_code``, ``frames_in_clip`` and ``frames_published`` (the
   replayer's own counts), ``frames_heard`` and ``first_frame_heard`` (the lowest seq heard) by
-  this process, and per classifier
+  this process, and per primitive
   ``frames_classified`` (distinct frames with a result), ``first_frame_classified`` (the lowest
   seq with a result: the frames before it never reached that classifier) and
   ``frames_recognized`` (results saying yes);
+* ``model``: the recognizer model; ``results_lost``: combined results missing by their counter;
 * ``exit_codes`` per process, ``files`` in ``--out``.
+
+Results are read from the combined key ``recognition/{source}/{stream}`` (one RecognitionBatch per
+run of frames, every primitive).
 
 Run: ``ares demo`` · then ``.venv/bin/rerun recordings/demo-<time>/demo.rrd`` to watch it.
 """
@@ -50,7 +55,8 @@ from shared import keys
 from shared.bus import BusError
 from shared.codec import CodecError, decode_joint_state, decode_message
 from shared.config import DEFAULT_ENDPOINT, ConfigError, load_config
-from shared.messages import END_KINDS, ControllerEvent, PerformRequest, RecognitionResult, ServiceStats
+from shared.messages import END_KINDS, ControllerEvent, PerformRequest, RecognitionBatch, ServiceStats
+from shared.recognition.recognizer import DEFAULT_MODEL, MODELS
 from shared.mocap import mocap_dir
 from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.service import setup_logging
@@ -69,6 +75,8 @@ class Observations:
     results: dict[tuple[str, str, str], list[tuple[float, int, bool, float]]] = field(default_factory=lambda: defaultdict(list))
     frames: dict[tuple[str, str], dict[int, float]] = field(default_factory=lambda: defaultdict(dict))
     stats: dict[str, ServiceStats] = field(default_factory=dict)  # last stats per service/instance key
+    counters: dict[tuple[str, str, str], int] = field(default_factory=dict)  # last counter per (instance, source, stream)
+    results_lost: int = 0  # combined messages missing by their counter
     lock: threading.Lock = field(default_factory=threading.Lock)
     finished: threading.Condition = field(default_factory=threading.Condition)
 
@@ -100,11 +108,17 @@ class Observations:
 
     def on_result(self, sample) -> None:
         try:
-            r = decode_message(RecognitionResult, sample.payload.to_bytes())
+            b = decode_message(RecognitionBatch, sample.payload.to_bytes())
         except CodecError:
             return
         with self.lock:
-            self.results[(r.source, r.stream, r.primitive)].append((r.stamp, r.seq, r.decision, r.probability))
+            last = self.counters.get((b.instance, b.source, b.stream), 0)
+            self.results_lost += max(b.counter - last - 1, 0)
+            self.counters[(b.instance, b.source, b.stream)] = b.counter
+            for j, name in enumerate(b.primitives):
+                rows = self.results[(b.source, b.stream, name)]
+                for i in range(len(b.seq)):
+                    rows.append((b.stamp[i], b.seq[i], b.decision[i][j], b.probability[i][j]))
 
     def wait_event(self, match, timeout: float) -> ControllerEvent | None:
         """The first event (in arrival order) for which ``match(event)`` holds, waiting up to ``timeout``."""
@@ -153,11 +167,11 @@ class DemoConfig:
     """Run the whole system on this machine and show what the classifiers recognized.
 
     Starts a Zenoh router (inside this process) on --endpoint, then the simulator, the controller,
-    one classifier per primitive and the recorder, each as its own process; performs the five
-    primitives at random targets inside their exemplar ranges, each after --rest-s at the guard;
-    replays a human punch clip (--mocap); stops everything with SIGTERM and prints, per movement
-    and for the rests, the fraction of frames each classifier recognized, as a table and one JSON
-    line. Recordings and every service's log go to --out. The first run on a machine compiles
+    one classifier process for the five primitives and the recorder, each as its own process;
+    performs the five primitives at random targets inside their exemplar ranges, each after
+    --rest-s at the guard; replays a human punch clip (--mocap); stops everything with SIGTERM and
+    prints, per movement and for the rests, the fraction of frames recognized as each primitive,
+    as a table and one JSON line. Recordings and every service's log go to --out. The first run on a machine compiles
     the numba kernels first (about a minute).
 
     examples:
@@ -173,10 +187,16 @@ class DemoConfig:
     mocap: str | None = field(default=None, metadata={
         "help": f"mocap file to replay after the movements ('' = none; default: <mocap folder>/{DEFAULT_MOCAP}, "
                 "the mocap folder being $ARES_MOCAP_DIR or ../shared/mocap)", "metavar": "FILE"})
-    rest_s: float = field(default=0.5, metadata={"help": "seconds at the guard before each movement"})
+    rest_s: float = field(default=0.5, metadata={"help": "seconds (sim time) at the guard before each movement"})
     rounds: int = field(default=1, metadata={"help": "how many times to perform the five primitives"})
     seed: int = field(default=7, metadata={"help": "seed of the random targets"})
     rrd: bool = field(default=True, metadata={"help": "also record into Rerun (demo.rrd); --no-rrd: MCAP only"})
+    model: str = field(default=DEFAULT_MODEL, metadata={"help": "the classifier's recognizer model",
+                                                        "choices": tuple(sorted(MODELS))})
+    lockstep: bool = field(default=True, metadata={
+        "help": "run the simulator in lockstep with the controller (each tick waits for its command; as fast as "
+                "they go); --no-lockstep: paced to the wall clock, where on a loaded machine commands arrive "
+                "1-4 ticks late and the tracking model, fitted to lockstep physics, loses the movements"})
 
     def __post_init__(self) -> None:
         if "/" not in self.endpoint:
@@ -196,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rng = np.random.default_rng(cfg.seed)
     primitives = {name: Primitive.load(PRIMITIVES_DIR / f"{name}.json") for name in PRIMITIVES}
     obs = Observations()
-    summary: dict = {"out": str(out), "movements": [], "rest": None, "robot": None, "mocap": None}
+    summary: dict = {"out": str(out), "model": cfg.model, "movements": [], "rest": None, "robot": None, "mocap": None}
     rests: list[tuple[float, float]] = []  # [guard achieved, next movement started) in sim time
 
     try:
@@ -211,16 +231,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = 0
     try:
         stack.session.declare_subscriber(keys.events("ares"), obs.on_event)
-        stack.session.declare_subscriber(keys.ALL_RECOGNITION.replace("**", "*/*/*"), obs.on_result)
+        stack.session.declare_subscriber(keys.ALL_RECOGNITION_BATCHES, obs.on_result)
         stack.session.declare_subscriber(keys.joint_states("ares"), obs.on_frame)
         stack.session.declare_subscriber(keys.mocap_joint_states("human"), obs.on_frame)
         stack.session.declare_subscriber(keys.service_stats("replayer", "human"), obs.on_stats)
         record_args = ["--mcap", str(out / "demo.mcap")] + (["--rrd", str(out / "demo.rrd")] if cfg.rrd else [])
         stack.start("recorder", *record_args)
-        stack.start("simulator", "--pace", "realtime")
+        stack.start("simulator", *(["--lockstep"] if cfg.lockstep else ["--pace", "realtime"]))
         stack.start("controller")
-        for name in PRIMITIVES:
-            stack.start("classifier", name, instance=name)
+        # one process hosts all five; its results block rather than drop (the simulator in lockstep sends
+        # bursts, and the demo counts every frame's result)
+        stack.start("classifier", *PRIMITIVES, "--model", cfg.model, "--block-results", instance="classifier")
         log.info("waiting for %d services (first start compiles numba kernels: up to a minute)", len(stack.members))
         try:
             stack.wait_ready(timeout=180)
@@ -233,9 +254,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name, prim in primitives.items():
                 # rest at the guard first: a stream a user sees has rests between movements
                 guard = obs.wait_event(lambda e: e.kind == "posture_achieved" and e.sim_time >= last_end, timeout=15)
-                time.sleep(cfg.rest_s)
                 target = target_inside(prim, rng)
-                reply = perform(stack.session, "ares", PerformRequest(primitive=name, target=target), timeout_s=15)
+                # the rest is held in sim time by the controller (rest_s), whatever the pace
+                reply = perform(stack.session, "ares", PerformRequest(primitive=name, target=target, rest_s=cfg.rest_s),
+                                timeout_s=15)
                 if reply is None or not reply.accepted:
                     log.error("%s was not accepted: %s", name, reply)
                     status = 1
@@ -287,6 +309,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         codes = stack.stop()
         summary["exit_codes"] = codes
+        summary["results_lost"] = obs.results_lost
         if any(c != 0 for c in codes.values()):
             status = 1
 
@@ -302,7 +325,7 @@ def _mean(rows: list[bool]) -> float | None:
 
 def print_table(summary: dict) -> None:
     header = f"{'performed':<10} {'ended':<9}" + "".join(f"{p:>9}" for p in PRIMITIVES)
-    print("\nFraction of the movement's frames each classifier recognized (robot/ares):")
+    print(f"\nFraction of the movement's frames recognized as each primitive (robot/ares, {summary.get('model')} model):")
     print(header)
     for row in summary["movements"]:
         fr = row.get("recognized_fraction") or {}
@@ -314,6 +337,6 @@ def print_table(summary: dict) -> None:
         print(f"{'(at rest)':<10} {'':<9}{cells}   over {summary['rest']['frames']} frames at the guard")
     if summary.get("mocap"):
         m = summary["mocap"]
-        print(f"\nMocap replay {Path(m['file']).name}: frames recognized per classifier "
+        print(f"\nMocap replay {Path(m['file']).name}: frames recognized as each primitive "
               + ", ".join(f"{p} {m['frames_recognized'][p]}/{m['frames_classified'][p]}" for p in PRIMITIVES))
     print(f"\nRecordings in {summary['out']}  (view: .venv/bin/rerun {summary['out']}/demo.rrd)\n")

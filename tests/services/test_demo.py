@@ -1,8 +1,10 @@
 """`ares demo` end to end: every service as a real process on one router (the README's main command).
 
 The demo runs once per module (about two minutes); each test reads one aspect of its JSON summary.
-The bounds are what today's recognizer (the paper's §V model, one classifier per primitive)
-truthfully achieves, measured on this machine and given beside each bound.
+The bounds are what the default recognizer (the tracking model, one classifier process hosting the
+five primitives, the simulator in lockstep with the controller) truthfully achieves, measured on
+this machine and given beside each bound. In lockstep the robot's frames, and so the decisions, do
+not depend on the machine's load.
 """
 
 from __future__ import annotations
@@ -20,30 +22,24 @@ PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
 ARM = {"jab": "left", "hook": "left", "shield": "left", "elbow": "right", "uppercut": "right"}  # by effector
 MOCAP = "bandai-namco-1/dataset-1_punch_normal_002.bvh"  # 284 frames of right-hand punches
 
-# The performed primitive's own classifier, over the movement's frames: measured 1.0 for all but
-# the elbow, 0.78 for the elbow in every run (13 frames just before its end are missed; not
-# diagnosed here).
-OWN_MIN = 0.75
-# Another classifier of the same arm, over a movement's frames: measured 0.11-0.18 in seven runs
-# (the frames near the guard, shared by every strike of that arm), and 0.45 once, for jab and hook
-# during the shield (0.31 s), while the whole suite loaded the machine (that recording was not
-# kept; likeliest: the robot left the guard late and the paper model accepts the guard, issue 17).
-# The bound once issue 17 is done is SAME_ARM_MAX_DISCRIMINATING, below.
-SAME_ARM_MAX = 0.5
-# Any classifier on the human punch replay (another person, the other arm's guard): measured 0.
+# The performed primitive, over the movement's frames: measured 0.93-0.95 (the first two or three
+# frames of a movement are the guard itself and never labelled: docs/recognition.md). The paper
+# model gave 1.0, and 0.78 for the elbow.
+OWN_MIN = 0.85
+# Another primitive of the same arm, over a movement's frames: measured 0 (the paper model: 0.11-0.45).
+SAME_ARM_MAX = 0.05
+# Any primitive on the human punch replay (another person, the other arm's guard): measured 0.
 MOCAP_RECOGNIZED_MAX = 0.01
 # Frames of the replay lost before they reach a subscriber (a classifier, or the demo itself): only
-# at the start, measured 0 or 1 in eight runs. A peer-mode start-up race: the replayer starts once
-# one subscriber matches; frames sent before its direct links to the other peers are up never
-# reach those peers. Set to 0 once the bus no longer loses them (issue 11, part 5).
+# at the start, measured 0 or 1 (the demo's own subscriber, once in three runs here). A peer-mode
+# start-up race: the replayer starts once one subscriber matches; frames sent before its direct
+# links to the other peers are up never reach those peers. Set to 0 once the bus no longer loses
+# them (issue 11, part 5).
 START_FRAMES_LOST_MAX = 3
-# Issue 17 (a recognizer that discriminates) will make the rest at the guard, the other arm's
-# strikes and the same arm's shared guard frames rejected; today's paper model accepts them
-# (measured: 1.0 at rest, 0.1-1.0 for the other arm). The last test is a strict xfail until then:
-# tightening is deleting its xfail line (and SAME_ARM_MAX can then drop to the bound below).
+# The rest at the guard and the other arm's strikes: measured 0 at rest and 0 for the other arm
+# (the paper model accepted them: 1.0 at rest, 0.1-1.0 for the other arm, issue 17).
 REST_MAX = 0.05
-OTHER_ARM_MAX = 0.2
-SAME_ARM_MAX_DISCRIMINATING = 0.2
+OTHER_ARM_MAX = 0.05
 
 
 @pytest.fixture(scope="module")
@@ -64,12 +60,14 @@ def demo(tmp_path_factory) -> dict:
 def test_demo_runs_every_service_and_stops_them_cleanly(demo):
     assert [m["primitive"] for m in demo["movements"]] == list(PRIMITIVES)
     assert all(m["ended"] == "finished" for m in demo["movements"]), demo["movements"]
-    assert len(demo["exit_codes"]) == 9 and set(demo["exit_codes"].values()) == {0}, demo["exit_codes"]
+    # recorder, simulator, controller, the one classifier process, the replayer
+    assert len(demo["exit_codes"]) == 5 and set(demo["exit_codes"].values()) == {0}, demo["exit_codes"]
+    assert demo["model"] == "tracking" and demo["results_lost"] == 0
     assert {"demo.mcap", "demo.rrd"} <= set(demo["files"])
     assert (demo["_out"] / "demo.mcap").stat().st_size > 10_000
 
 
-def test_every_frame_is_classified_by_every_classifier(demo):
+def test_every_frame_is_classified_for_every_primitive(demo):
     robot = demo["robot"]
     # at 100 Hz: five movements (2.4 s in all), five 0.5 s rests, four returns to the guard of
     # >= 0.4 s: >= 650 frames (measured 812)
@@ -86,7 +84,7 @@ def test_every_frame_is_classified_by_every_classifier(demo):
     assert max(first.values()) <= START_FRAMES_LOST_MAX, m
 
 
-def test_each_movement_is_recognized_by_its_own_classifier(demo):
+def test_each_movement_is_recognized_as_itself(demo):
     for movement in demo["movements"]:
         fraction = movement["recognized_fraction"]
         assert set(fraction) == set(PRIMITIVES) and None not in fraction.values(), movement
@@ -105,13 +103,10 @@ def test_the_human_punch_is_none_of_the_robots_strikes(demo):
     assert all(m["frames_recognized"][p] <= MOCAP_RECOGNIZED_MAX * m["frames_classified"][p] for p in PRIMITIVES), m
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="issue 17: the paper model accepts the guard, the other arm's strikes and the guard frames of the same arm's")
 def test_rests_and_the_other_arms_strikes_are_rejected(demo):
     rest = demo["rest"]
     other = {(m["primitive"], p): m["recognized_fraction"][p] for m in demo["movements"] for p in PRIMITIVES
              if ARM[p] != ARM[m["primitive"]]}
-    same = {(m["primitive"], p): m["recognized_fraction"][p] for m in demo["movements"] for p in PRIMITIVES
-            if p != m["primitive"] and ARM[p] == ARM[m["primitive"]]}
+    assert len(other) == 12  # left strikes x right primitives and back: 3 x 2 + 2 x 3
     assert max(rest["recognized_fraction"].values()) <= REST_MAX, rest
     assert max(other.values()) <= OTHER_ARM_MAX, other
-    assert max(same.values()) <= SAME_ARM_MAX_DISCRIMINATING, same
