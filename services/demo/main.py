@@ -147,6 +147,15 @@ class Observations:
         with self.lock:
             return len({s for t, s, _, _ in self.results.get((source, stream, primitive), []) if start <= t <= end})
 
+    def wait_classified(self, source: str, stream: str, start: float, end: float, timeout: float = 15.0) -> None:
+        """Wait (at least 0.3 s, at most ``timeout``) until every frame heard in [start, end] has its result:
+        the classifier may trail the simulator (in lockstep they run as fast as they go)."""
+        time.sleep(0.3)
+        deadline = time.monotonic() + timeout
+        while (time.monotonic() < deadline and self.classified_frames(source, stream, PRIMITIVES[-1], start, end)
+               < self.heard_frames(source, stream, start, end)):
+            time.sleep(0.05)
+
     def heard_frames(self, source: str, stream: str, start: float = -np.inf, end: float = np.inf) -> int:
         with self.lock:
             return sum(1 for t in self.frames.get((source, stream), {}).values() if start <= t <= end)
@@ -270,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if guard is not None:
                         rests.append((guard.sim_time, start))
                     last_end = end.sim_time
-                    time.sleep(0.3)  # let the last recognition results of the movement arrive
+                    obs.wait_classified("robot", "ares", start, end.sim_time)  # the movement's last results
                     row["recognized_fraction"] = {
                         p: obs.decided_fraction("robot", "ares", p, start, end.sim_time) for p in PRIMITIVES
                     }
@@ -279,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 summary["movements"].append(row)
         if rests:
             first, last = rests[0][0], last_end
+            obs.wait_classified("robot", "ares", first, last)
             summary["rest"] = {"frames": sum(obs.heard_frames("robot", "ares", a, b - 1e-9) for a, b in rests),
                                "recognized_fraction": {p: _mean(obs.decisions("robot", "ares", p, rests))
                                                        for p in PRIMITIVES}}
