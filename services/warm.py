@@ -1,7 +1,7 @@
 """``ares warm``: do ahead of time what the first start of the services would do on a new machine.
 
 Compiles every numba kernel into the shared cache (``shared.NUMBA_CACHE_DIR``) and builds the
-recognition tables of each primitive into ``.cache/recognition``; prints one line per step and a
+recognition tables of each primitive (§V) and the tracking model's templates into ``.cache/recognition``; prints one line per step and a
 JSON summary. The Docker image runs it at build time so its containers start in seconds.
 
 Run: ``ares warm`` · ``ares warm jab hook``
@@ -74,5 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             primitive = Primitive.load(PRIMITIVES_DIR / f"{name}.json")
             clf = build_classifier(primitive, ClassifierConfig(primitive=name, epsilon_deg=cfg.epsilon_deg))
             clf.batch(np.zeros((clf.n, len(clf.dofs))))
+    names = cfg.primitives or primitive_names()
+    with _step(f"tracking model ({', '.join(names)}): kernels and templates", timings):
+        from services.classifier.main import build_vocabulary, load_primitives
+
+        build_vocabulary(load_primitives(names), ClassifierConfig(primitive=list(names)))  # what `ares classify` builds
     print(json.dumps({"numba_cache": str(NUMBA_CACHE_DIR), "seconds": timings}))
     return 0

@@ -185,13 +185,16 @@ def test_bad_frames_are_reported_and_the_good_stream_keeps_being_classified(bus,
     assert [r.seq for r in got] == [*range(20), 25, 0, 1]
     assert [r.frames for r in got] == [*range(1, 22), 1, 2]  # reset: the window starts again
     assert got[19].frames == 20  # the garbage between seq 9 and 10 did not reset the good stream
-    codes_by_key: dict[str, set[str]] = {}
-    assert wait_for(lambda: {e.code for _, e in errors.items} >= {"decode", "nan", "wrong_width", "unknown_layout",
-                                                                   "missing_joints", "time_backwards"}, timeout=20)
-    for key, e in errors.items:
-        codes_by_key.setdefault(e.key, set()).add(e.code)
-    assert codes_by_key["mocap/bad/joint_states"] >= {"decode", "nan", "wrong_width", "unknown_layout", "missing_joints"}
-    assert "time_backwards" in codes_by_key["mocap/good/joint_states"]
+    def codes_by_key() -> dict[str, set[str]]:
+        by: dict[str, set[str]] = {}
+        for _, e in list(errors.items):
+            by.setdefault(e.key, set()).add(e.code)
+        return by
+
+    bad_codes = {"decode", "nan", "wrong_width", "unknown_layout", "missing_joints"}
+    # each stream's reports arrive in their own time: wait for both keys'
+    assert wait_for(lambda: codes_by_key().get("mocap/bad/joint_states", set()) >= bad_codes
+                    and "time_backwards" in codes_by_key().get("mocap/good/joint_states", set()), timeout=20), codes_by_key()
     nan_report = next(e for _, e in errors.items if e.code == "nan")
     assert jab.dofs[0] in nan_report.detail and nan_report.service == "classifier"
     assert wait_for(lambda: any(s.counters.get("dropped") == 5 and s.counters.get("frames_rejected") == 10

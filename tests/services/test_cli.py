@@ -90,7 +90,7 @@ def test_flags_read_the_way_they_are_written(capsys):
 @pytest.mark.parametrize("argv, says", [
     (["perform", "--connect", "tcp/10.0.0.1:7447", "jab"], "give positional arguments first"),
     (["perform", "jab", "--target", "0.5", "0.1"], "expected 3 arguments"),
-    (["classify"], f"give the primitive to classify: {', '.join(primitive_names())} or a .json path"),
+    (["classify"], f"give the primitives to classify ({', '.join(primitive_names())}, .json paths) or --all"),
     (["classify", "guard"], f"'guard' is an ares-posture file, not a primitive (primitives: {', '.join(primitive_names())})"),
     (["classify", "kick"], "no primitive 'kick'"),
     (["bench", "nope"], "no benchmark 'nope'"),

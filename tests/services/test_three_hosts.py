@@ -39,7 +39,9 @@ def test_perform_executed_recognized_and_recorded_across_three_hosts(hosts, spaw
     services = [
         spawn("-m", "services.simulator", *robot, host=robot_host),
         spawn("-m", "services.controller", *robot, host=robot_host),
-        spawn("-m", "services.classifier", "jab", *recognition, host=recognition_host),
+        # the paper model: this test is about the hosts; the default tracking model loses the movements of
+        # the simulator at realtime pace on a loaded machine (docs/classifier-service.md, known gaps)
+        spawn("-m", "services.classifier", "jab", "--model", "paper", *recognition, host=recognition_host),
         spawn("-m", "services.recorder", "--mcap", str(mcap), "--keys", "robot/**", "recognition/**",
               "--no-liveliness", *recognition, host=recognition_host),
     ]
