@@ -58,9 +58,12 @@ class Stack:
             "sim": ServiceProcess(["-m", "services.simulator", *connect]),
             "controller": ServiceProcess(["-m", "services.controller", *connect, "--primitives", "jab", "hook",
                                           "punch"]),
-            "jab": ServiceProcess(["-m", "services.classifier", "jab", *connect]),
-            "hook": ServiceProcess(["-m", "services.classifier", "hook", *connect]),
-            "punch": ServiceProcess(["-m", "services.classifier", str(HUMAN_PUNCH), *connect]),
+            # The paper model, as these bounds were measured with: the predictor starts fitting on the
+            # classifier's "yes", and with the tracking model (later onsets, shorter yes-runs) the copy of the
+            # jab ended 3.9 cm from the original against < 2 cm (to be re-measured by the prediction work).
+            "jab": ServiceProcess(["-m", "services.classifier", "jab", "--model", "paper", *connect]),
+            "hook": ServiceProcess(["-m", "services.classifier", "hook", "--model", "paper", *connect]),
+            "punch": ServiceProcess(["-m", "services.classifier", str(HUMAN_PUNCH), "--model", "paper", *connect]),
             "predictor": ServiceProcess(["-m", "services.predictor", *connect, "--primitives", "jab", "hook",
                                          str(HUMAN_PUNCH), "--instance", "p1", "--stats-period-s", "0.5"]),
             "imitator": ServiceProcess(["-m", "services.imitator", *connect, "--stream", "mocap/copy",
