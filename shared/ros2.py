@@ -113,6 +113,32 @@ class JointStateCdr:
             offset += pad8 + 8 * values.shape[0]
         return b"".join(parts)
 
+    def encode_rows(self, stamps: np.ndarray, names: Sequence[str], positions: np.ndarray,
+                    velocities: np.ndarray | None = None) -> np.ndarray:
+        """k frames of one layout at once: a (k, size) uint8 array whose row i is
+        ``encode(stamps[i], names, positions[i], velocities[i])`` (tested byte for byte). Only the
+        stamp and the arrays differ between frames of a layout, so the first frame is the template."""
+        k, n = positions.shape
+        template = np.frombuffer(self.encode(float(stamps[0]), names, positions[0],
+                                             None if velocities is None else velocities[0]), np.uint8)
+        rows = np.empty((k, template.size), np.uint8)
+        rows[:] = template
+        ns = np.round(np.asarray(stamps, dtype=np.float64) * 1e9).astype(np.int64)
+        sec, nanosec = np.divmod(ns, 1_000_000_000)
+        rows[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(k, 4)
+        rows[:, 8:12] = nanosec.astype("<u4").view(np.uint8).reshape(k, 4)
+        # where encode() put the arrays: effort (empty) is the last 4 bytes; velocities (8n, after
+        # their count and padding to 8) before it, positions likewise before those
+        end = template.size - 4
+        if velocities is not None and n:
+            rows[:, end - 8 * n:end] = np.ascontiguousarray(velocities, dtype="<f8").view(np.uint8).reshape(k, 8 * n)
+            end -= 8 * n + 8  # the velocities' count and padding (an 8-aligned end is followed by count + pad4)
+        else:
+            end -= 4  # the empty velocity sequence's count
+        if n:
+            rows[:, end - 8 * n:end] = np.ascontiguousarray(positions, dtype="<f8").view(np.uint8).reshape(k, 8 * n)
+        return rows
+
 
 def _align(offset: int, size: int) -> int:
     return (offset + size - 1) // size * size

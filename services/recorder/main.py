@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from importlib.metadata import PackageNotFoundError, version
 
+import numpy as np
 import zenoh
 
 from services.recorder.config import RecorderConfig, expand, is_loopback_address
@@ -26,13 +27,17 @@ from shared.bus import sample_time_ns
 from shared.config import load_config
 from shared.recording.figures import resolve
 from shared.recording.mcap_sink import McapSink, McapWriterThread
-from shared.recording.topics import CONTIGUOUS_SEQ, Decoded, Decoder
+from shared.recording.topics import BLOCK_MIN, CONTIGUOUS_SEQ, JOINT_STATE, Decoded, Decoder, joint_block
 from shared.service import Service
 
 POLL_BATCH = 4096
 DELETE = zenoh.SampleKind.DELETE
 PUT = zenoh.SampleKind.PUT
-IDLE_WAIT_S = 0.002
+#: After a poll that took fewer than BUSY_BATCH samples, wait IDLE_WAIT_S: the FIFOs gather the
+#: next few ms of samples, so joint frames come in blocks (cheap per frame) instead of ones and twos
+#: (what an eager loop gets at 20k frames/s). A recorder can afford the few ms.
+IDLE_WAIT_S = 0.005
+BUSY_BATCH = 512
 MCAP_BEHIND = 2000  # messages waiting for the MCAP writer beyond which Rerun pauses
 
 
@@ -100,8 +105,8 @@ class Recorder(Service):
                                  cfg.rerun_bind, cfg.rerun_port)
             self.rerun = RerunThread.from_config(cfg, rrd, self.log)
             if self.writer is not None:
-                writer_queue = self.writer.queue
-                self.rerun.behind = lambda: len(writer_queue) > MCAP_BEHIND
+                writer = self.writer
+                self.rerun.behind = lambda: writer.pending > MCAP_BEHIND
             self.rerun.start()
         self.log.info("recording %s into %s", ", ".join(cfg.keys),
                       ", ".join(str(x) for x in (self.writer.sink.path if self.writer else None,
@@ -130,7 +135,7 @@ class Recorder(Service):
             if self.writer.error is not None:
                 self.log.error("MCAP writer failed: %s; stopping", self.writer.error)
                 self.stop()
-            self.gauges["mcap_queue"] = len(self.writer.queue)
+            self.gauges["mcap_queue"] = self.writer.pending
             self.gauges["mcap_bytes"] = float(self.writer.sink.bytes_written)
             self.counters["written"] = self.writer.sink.stats.messages
             self.counters["chunks"] = self.writer.sink.stats.chunks
@@ -138,17 +143,20 @@ class Recorder(Service):
             self.counters["rerun_logged"] = self.rerun.logged
             self.counters["rerun_dropped"] = self.rerun.dropped
             self.counters["rerun_skipped"] = self.rerun.logger.skipped
-        return 0.0 if got else IDLE_WAIT_S
+        return 0.0 if got >= BUSY_BATCH else IDLE_WAIT_S
 
     def poll(self) -> int:
         """Take what the subscriptions hold (up to a batch each), decode it and hand it on."""
         got = 0
-        if self.writer is not None and len(self.writer.queue) >= self.config.mcap_queue:
+        if self.writer is not None and self.writer.pending >= self.config.mcap_queue:
             # The writer is a full queue behind: leave samples in Zenoh's bounded FIFOs (back-pressure
             # to the publishers) rather than grow this process; counted, never dropped here.
             self.counters["writer_full"] += 1
             return 0
         for handler in list(self.handlers):
+            # joint frames are gathered by payload size and written as blocks (one vectorized decode,
+            # CDR encoding and MCAP append for all streams' frames); everything else as it comes
+            runs: dict[int, list] = {}
             for _ in range(POLL_BATCH):
                 try:
                     sample = handler.try_recv()
@@ -157,8 +165,15 @@ class Recorder(Service):
                     break
                 if sample is None:
                     break
-                self.handle_sample(sample)
                 got += 1
+                key = str(sample.key_expr)
+                if sample.kind == PUT and self.decoder.kind(key) == JOINT_STATE:
+                    payload = sample.payload.to_bytes()
+                    runs.setdefault(len(payload), []).append((key, payload, sample))
+                else:
+                    self.handle_sample(sample, key)
+            for frames in runs.values():
+                self.handle_joints(frames)
         self.counters["received"] += got
         while self.liveliness_handler is not None:
             try:
@@ -175,17 +190,46 @@ class Recorder(Service):
             self.writer.wake.set()
         return got
 
-    def handle_sample(self, sample: zenoh.Sample) -> None:
+    def handle_joints(self, frames: list[tuple[str, bytes, zenoh.Sample]]) -> None:
+        """Joint frames of one payload size (key, payload, sample), in arrival order: as one block
+        when they are alike, else one by one."""
+        block = None
+        if len(frames) >= BLOCK_MIN:
+            block = joint_block(self.decoder, [f[0] for f in frames], [f[1] for f in frames])
+        if block is None:
+            for key, payload, sample in frames:
+                self.handle_sample(sample, key, payload)
+            return
+        now = time.time_ns()
+        log_ns = np.fromiter((sample_time_ns(f[2], now) for f in frames), np.int64, len(frames))
+        metadata = {}
+        for key, seq, (_, _, sample) in zip(block.keys, block.seqs.tolist(), frames):
+            self._check_gap(key, seq)
+            if key not in metadata:
+                metadata[key] = self._metadata(key, sample)
+        if self.writer is not None:
+            self.writer.put_block(block, log_ns, metadata)
+        if self.foxglove is not None or self.rerun is not None:
+            for i, (key, t) in enumerate(zip(block.keys, log_ns.tolist())):
+                state = block.state(i)
+                if self.foxglove is not None:
+                    for extra in self.foxglove.records(key, state, t):
+                        self.emit(extra, t)
+                if self.rerun is not None:
+                    self.rerun.put(Decoded(key, block.schema, b"", int(block.publish_ns[i]),
+                                           int(block.sequences[i]), state), t)
+
+    def handle_sample(self, sample: zenoh.Sample, key: str | None = None, payload: bytes | None = None) -> None:
         # Log time: when the sample was published (its Zenoh timestamp), not when this loop got to
         # it, so a backlog (the first seconds, a burst) keeps its real spacing.
         now = sample_time_ns(sample, time.time_ns())
-        key = str(sample.key_expr)
+        key = str(sample.key_expr) if key is None else key
         if sample.kind == DELETE:
             from shared.recording.topics import raw
 
             rec = raw(key, b"", now, "delete", "a DELETE sample (no payload)")
         else:
-            rec = self.decoder.decode(key, sample.payload.to_bytes(), now)
+            rec = self.decoder.decode(key, sample.payload.to_bytes() if payload is None else payload, now)
         if rec.error is not None:
             self.counters["raw"] += 1
             self.report_error(rec.error, rec.detail, key)
