@@ -58,6 +58,7 @@ PATTERNS: tuple[tuple[str, str], ...] = (
     ("robot/*/events", "ControllerEvent"),
     ("recognition/*/*/*/events", "DecisionEvent"),
     (keys.ALL_RECOGNITION.replace("**", "*/*/*"), "RecognitionResult"),
+    (keys.ALL_RECOGNITION_BATCHES, "RecognitionBatch"),
     ("prediction/*/*/*", "Prediction"),
 )
 #: The field holding each JSON message's own time (seconds), used as the MCAP publish time.
@@ -146,6 +147,8 @@ class Decoder:
         field = TIME_FIELD.get(kind)
         t = getattr(msg, field, None) if field else None
         seq = getattr(msg, "seq", None)
+        if kind == "RecognitionBatch":  # a run of frames: timed by its last, numbered by its counter
+            t, seq = msg.stamp[-1], msg.counter
         # the payload as it came: it validated against the model (the schema written beside it), so
         # re-encoding would only cost time (a third of a result's decoding here)
         return Decoded(key, kind, bytes(payload), recv_ns if t is None else seconds_to_ns(t, recv_ns),
@@ -167,7 +170,7 @@ class Decoder:
             state = decode_joint_state(payload)
         except CodecError:
             return None
-        if payload[5] & FLAG_NAMES or state.source or state.frame != -1:
+        if payload[4] & FLAG_NAMES or state.source or state.frame != -1:
             return None
         size = len(payload)
         labels_end = size - 8 * len(state.names) * (2 if state.velocities is not None else 1)

@@ -28,12 +28,13 @@ from shared.messages import (
     ControllerEvent,
     ErrorReport,
     JointStateRecord,
+    RecognitionBatch,
     RecognitionResult,
 )
 from shared.recording.mcap_sink import McapSink
 from shared.recording.records import RECORD_TYPES, JointStateOrigin, RawRecord, schema_bytes
 from shared.recording.recover import RecoverError, recover
-from shared.recording.topics import JOINT_COMMAND, JOINT_STATE, Decoder, kind_of
+from shared.recording.topics import JOINT_COMMAND, JOINT_STATE, Decoder, joint_block, kind_of
 
 RERUN = Path(sys.executable).parent / "rerun"
 RNG = np.random.default_rng(81)
@@ -59,6 +60,7 @@ def read_all(path: Path):
     ("robot/ares/joint_commands", JOINT_COMMAND),
     ("robot/ares/events", "ControllerEvent"),
     ("recognition/robot/ares/jab", "RecognitionResult"),
+    ("recognition/robot/ares", "RecognitionBatch"),
     ("recognition/mocap/x/hook/events", "DecisionEvent"),
     ("prediction/robot/ares/jab", "Prediction"),
     ("service/simulator/h-1/stats", "ServiceStats"),
@@ -320,3 +322,98 @@ def test_recover_command_reports_counts(tmp_path, capsys):
     assert len(read_all(tmp_path / "cut.recovered.mcap")[0]) == report["messages"]
     (tmp_path / "not.mcap").write_bytes(b"nope")
     assert main([str(tmp_path / "not.mcap")]) == 2
+
+
+def stream_frames(n: int, streams=("ares", "bbbb", "cccc"), velocities: bool = False) -> tuple[list[str], list[bytes]]:
+    """n frames round robin over streams (keys robot/<stream>/joint_states), each stream's seq 0, 1, …"""
+    keys_, payloads = [], []
+    for i in range(n):
+        stream = streams[i % len(streams)]
+        pos = RNG.uniform(-2, 2, ares.DOF_COUNT)
+        vel = RNG.uniform(-5, 5, ares.DOF_COUNT) if velocities else None
+        keys_.append(f"robot/{stream}/joint_states")
+        payloads.append(encode_joint_state(JointState(ares.DOF_NAMES, pos, vel, stamp=0.001 * i + 0.3,
+                                                      seq=i // len(streams), stream=stream), names_inline=False))
+    return keys_, payloads
+
+
+@pytest.mark.parametrize("velocities", [False, True])
+def test_a_block_of_joint_frames_is_what_frame_by_frame_decoding_gives(velocities):
+    keys_, payloads = stream_frames(30, velocities=velocities)
+    block = joint_block(Decoder(), keys_, payloads)
+    assert block is not None and len(block) == 30
+    one = Decoder()
+    for i, (key, payload) in enumerate(zip(keys_, payloads)):
+        rec = one.decode(key, payload, recv_ns=0)
+        assert block.keys[i] == rec.topic and block.schema == rec.schema
+        assert block.rows[i].tobytes() == rec.data
+        assert (int(block.publish_ns[i]), int(block.sequences[i])) == (rec.publish_ns, rec.sequence)
+        state = block.state(i)
+        assert (state.stream, state.seq, state.stamp) == (rec.value.stream, rec.value.seq, rec.value.stamp)
+        assert np.array_equal(state.positions, rec.value.positions)
+
+
+def test_frames_the_block_path_must_not_take_go_frame_by_frame():
+    keys_, payloads = stream_frames(12)
+    nan = bytearray(payloads[5])
+    nan[-8:] = struct.pack("<d", math.nan)
+    for bad in ([*payloads[:5], bytes(nan), *payloads[6:]],  # one NaN position
+                [p[:40] + bytes([p[40]]) for p in payloads],  # truncated after the header
+                [*payloads[:3], payloads[3][:-8], *payloads[4:]],  # one short frame
+                [*payloads[:2], payloads[2][:8] + struct.pack("<q", -1) + payloads[2][16:], *payloads[3:]]):  # bad seq
+        assert joint_block(Decoder(), keys_, bad) is None
+    # frames announcing their names inline (the codec registers them: frame by frame)
+    inline = [encode_joint_state(JointState(ares.DOF_NAMES, np.zeros(ares.DOF_COUNT), stamp=0.1 * i, seq=i, stream="ares"))
+              for i in range(6)]
+    assert joint_block(Decoder(), ["robot/ares/joint_states"] * 6, inline) is None
+    # a frame whose stream label differs from the key's first frame's
+    relabeled = list(payloads)
+    relabeled[3] = encode_joint_state(JointState(ares.DOF_NAMES, np.zeros(ares.DOF_COUNT), stamp=1.0, seq=1, stream="zzzz"),
+                                      names_inline=False)
+    assert joint_block(Decoder(), keys_, relabeled) is None
+
+
+def test_blocks_and_single_messages_read_back_in_the_official_reader(tmp_path):
+    sink = McapSink(tmp_path / "b.mcap", chunk_bytes=16 * 1024)
+    dec = Decoder()
+    keys_, payloads = stream_frames(90)
+    expected = {}
+    for start in range(0, 90, 30):
+        block = joint_block(dec, keys_[start:start + 30], payloads[start:start + 30])
+        log_ns = np.arange(start, start + 30, dtype=np.int64) + 10**18
+        sink.write_rows(block.keys, block.schema, block.rows, log_ns=log_ns, publish_ns=block.publish_ns,
+                        sequences=block.sequences, metadata={k: {"zenoh_encoding": "x"} for k in block.keys})
+        for i in range(30):
+            expected[(block.keys[i], int(block.sequences[i]))] = (block.rows[i].tobytes(), int(log_ns[i]))
+        res = RecognitionResult(source="robot", stream="ares", primitive="jab", seq=start, stamp=0.5, probability=0.5,
+                                log_likelihood_ratio=0.0, decision=False, phase=0.2, n=2, frames=start + 1)
+        rec = dec.decode("recognition/robot/ares/jab", encode_message(res), recv_ns=0)
+        sink.write(rec.topic, rec.schema, rec.data, log_ns=10**18 + start, publish_ns=rec.publish_ns, sequence=start)
+    sink.close()
+    messages, _, summary = read_all(tmp_path / "b.mcap")
+    joints = {(c.topic, m.sequence): (m.data, m.log_time) for s, c, m in messages if s.name == ros2.JOINT_STATE}
+    assert joints == expected
+    assert all(len(ros2_decode(data).position) == 132 for data, _ in joints.values())
+    assert summary.statistics.message_count == 93 and summary.statistics.chunk_count > 3
+    assert {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()} == {
+        "robot/ares/joint_states": 30, "robot/bbbb/joint_states": 30, "robot/cccc/joint_states": 30,
+        "recognition/robot/ares/jab": 3}
+    assert all(c.metadata == {"zenoh_encoding": "x"} for c in summary.channels.values() if "joint" in c.topic)
+    with open(tmp_path / "b.mcap", "rb") as fh:  # the message indexes too: a time-ranged read uses them
+        ranged = list(make_reader(fh).iter_messages(starting_at=10**18 + 30, ending_before=10**18 + 60))
+    assert len(ranged) == 31
+    if RERUN.exists():
+        check = subprocess.run([str(RERUN), "mcap", "check", str(tmp_path / "b.mcap")], capture_output=True, text=True)
+        assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_a_recognition_batch_is_recorded_timed_by_its_last_frame_and_numbered_by_its_counter():
+    batch = RecognitionBatch(source="robot", stream="ares", instance="c1", model="paper", primitives=["jab", "hook"],
+                             counter=7, seq=[4, 5], stamp=[0.04, 0.05], frames=[5, 6],
+                             probability=[[0.1, 0.2], [0.3, 0.4]], log_likelihood_ratio=[[-1.0, -0.5], [0.0, 0.5]],
+                             decision=[[False, False], [False, False]], phase=[[0.1, 0.2], [0.2, 0.3]])
+    payload = encode_message(batch)
+    rec = Decoder().decode("recognition/robot/ares", payload, recv_ns=1)
+    assert rec.error is None and rec.schema == "RecognitionBatch" and rec.data == payload
+    assert (rec.publish_ns, rec.sequence) == (50_000_000, 7)
+    jsonschema.validate(json.loads(rec.data), json.loads(schema_bytes("RecognitionBatch")))
