@@ -1,48 +1,68 @@
-"""Benchmark of the classifier service: real processes on loopback (router here, classifiers, publisher).
+"""Benchmark of the classifier service beside raw zenoh-python on the same payloads, in one run.
 
-Scenarios (each a function returning a dict, so more can be added beside them):
+Real processes on loopback: a Zenoh router in this process, a publisher process sending 132-joint
+JointState frames (1,1xx bytes, stamped with its CLOCK_MONOTONIC at sending in the frame's
+``stamp``), and either a bare zenoh-python process or the classifier service (ONE process hosting
+the five primitives jab, hook, elbow, shield, uppercut: ``ares classify jab hook elbow shield
+uppercut --model M``). This process subscribes to what comes back: the raw frames, the echo, or
+the service's combined results (RecognitionBatch on ``recognition/mocap/{stream}``, every hosted
+primitive for a run of frames; nothing subscribes to the per-primitive keys, so the service does
+not publish them). A frame counts as delivered when its seq is in a result message of its stream
+listing all five primitives; losses are sequence gaps (each stream's seq runs 0, 1, 2, …).
 
-1. ``sustained``: one classifier process (the 12-DOF jab) and a publisher process sending 132-joint
-   frames round robin over ``streams`` streams at an offered ``rate_offered`` frames/s for
-   ``duration_s`` (≥ 10 s, except ``--quick``). Every frame's stamp is the publisher's
-   CLOCK_MONOTONIC at sending. The run ends when every result has arrived at a subscriber in this
-   process (the backlog drained) or 30 s after the last frame sent.
-2. ``latency_1khz``: five classifier processes (jab, hook, elbow, shield, uppercut) and one stream
-   at 1 kHz for a few seconds (the older, lighter latency figure).
+Phases (raw ones once, the service ones per model):
 
-The publisher and, by default, the classifiers' results use congestion control BLOCK: a slow
-consumer then slows the sender instead of losing data, so what the system cannot take shows as a
-lower rate, never as silent loss (with Zenoh's default DROP a descheduled sender loses frames on a
-loaded 2-core machine). ``--congestion drop`` runs the DROP variant; losses are then counted.
+1. ``raw_zenoh_frames_per_s``: publisher → a bare zenoh-python subscriber process (counting in a
+   callback), 50 streams round robin, congestion control BLOCK (nothing lost), as fast as the
+   publisher goes for ``--duration`` s: frames received / (first frame sent → last received).
+2. ``raw_echo_latency_ms``: one stream at 1 kHz for ``--latency-s`` s through a bare
+   zenoh-python process that puts one 16-byte message (seq, stamp) per frame it hears (a
+   callback, no work): arrival here − the frame's stamp.
+3. service throughput: the same publisher and streams as 1 (frames and results BLOCK, so a
+   shortfall is a lower rate, not a loss): frames delivered / (first frame sent → last result).
+4. service latency at 1 kHz: as 2, through the service.
+5. service at 20k: 50 streams at 20,000 frames/s for ``--soak-s`` s (60) with the recorder on
+   (``ares record`` of mocap/**, recognition/*/* and service/** into MCAP); the publisher uses
+   Zenoh's default congestion control DROP, as the simulator and replayer do, so anything that
+   cannot keep up loses frames, and every loss is counted from sequence gaps.
 
 Keys of the JSON object (the last line printed):
 
 * ``benchmark``: "classifier_service".
-* ``frames_per_s``: frames classified per second whose result reached the subscriber here, over
-  the sustained run from the first frame sent to the last result received (backlog included):
-  ``results_received / span_s``.
-* ``frames_received_per_s``: frames the classifier received (its ``frames_in`` counter) per second
-  of the same span; ``frames_sent_per_s``: frames the publisher sent per second of its own sending
-  time (what the offered load became under back-pressure).
-* ``sustained``: the run's counts — ``rate_offered``, ``duration_s`` (sending time), ``span_s``,
-  ``drain_s`` (last frame sent → last result received), ``sent``, ``received`` (classifier
-  ``frames_in``), ``classified``, ``dropped`` (sequence gaps the classifier counted),
-  ``rejected``, ``results_published``, ``results_received``, ``lost`` = sent − results_received.
-* ``latency_ms_at_rated_load``: publish → result latency of every frame sent in the sustained run
-  (arrival here − the frame's stamp), percentiles ``p50``, ``p90``, ``p99`` and ``max`` over all
-  ``sent`` frames, where a lost result counts as infinite latency; a percentile that falls on a
-  lost result is ``null``. ``lost`` repeats the count.
-* ``latency_ms_1khz_5_classifiers``: the same percentiles over every (frame, classifier) pair of
-  the 1 kHz run (losses infinite, ``null`` likewise), with ``results_received``, ``expected`` and
-  ``lost``.
-* ``streams``, ``sender_congestion_control``, ``primitive_dofs`` (DOFs per primitive),
-  ``frame_joints`` (132), ``cores``, ``load_average_1min`` (before, after).
-* ``targets``, ``targets_met``: frames_per_s ≥ 50,000 with lost = 0 and dropped = 0 (sustained
-  ≥ 10 s); latency at the rated load p50 ≤ 0.3 ms and p99 ≤ 3 ms.
-* ``quick``: true for ``--quick`` (a 2 s run at 5,000 frames/s and a 1 s latency run: a smoke
-  test, not a figure; ``targets_met`` is then false by construction for the rate).
+* ``primitives``: 5 (hosted by the one service process); ``model``: the model the top-level
+  figures are of (``--model``; with ``--model both`` the tracking model, and ``by_model`` has both).
+* ``frames_per_s_received``: phase 3: frames classified for all five primitives whose result
+  reached this process, per second from the first frame sent to the last result received
+  (backlog included). ``throughput``: its counts — ``sent``, ``delivered``, ``lost`` (sent −
+  delivered), ``span_s``, ``sent_per_s``, ``result_messages``, ``frames_per_message`` (mean),
+  ``service_frames_in`` and ``service_dropped`` (the service's own counters).
+* ``raw_zenoh_frames_per_s``: phase 1; ``raw``: its ``sent``, ``received``, ``span_s``.
+* ``fraction_of_raw``: frames_per_s_received / raw_zenoh_frames_per_s.
+* ``latency_ms``: phase 4, publish → result of every frame sent (a lost one counts as infinite):
+  ``p50``, ``p99``, ``max`` (ms; null where a percentile falls on a loss), ``sent``, ``lost``.
+* ``raw_echo_latency_ms``: phase 2, the same percentiles and counts.
+* ``latency_ms_at_20k``: phase 5, the same over every frame sent in the soak.
+* ``dropped_at_20k``: phase 5, frames sent whose result never arrived (sequence gaps and a missing
+  tail, per stream). ``at_20k``: the soak's ``sent``, ``sent_per_s``, ``delivered``,
+  ``counter_gaps`` (result messages missing: gaps in RecognitionBatch.counter),
+  ``service_dropped`` (gaps the service saw in its input), ``service_rss_mb`` (after 5 s, at the
+  end), and ``recorder``: its ``received``, ``written``, ``seq_gaps`` (frames it never got),
+  ``writer_full``, ``rss_mb`` (after 5 s, at the end, peak), ``exit_code``.
+* ``rss_growth_percent``: the service's resident memory growth over the soak, from 5 s in to the
+  end, in percent.
+* ``by_model``: per model run, every key above that is about the service (``frames_per_s_received``,
+  ``throughput``, ``fraction_of_raw``, ``latency_ms``, ``latency_ms_at_20k``, ``dropped_at_20k``,
+  ``at_20k``, ``rss_growth_percent``, ``targets_met``).
+* ``targets`` and ``met`` (of the top-level model): ``frames_per_s`` ≥ 50,000 with nothing lost;
+  ``latency_p50_ms`` ≤ 0.3 and ≤ ``latency_p50_vs_echo`` (1.2) × the raw echo's p50; ``latency_p99_ms``
+  ≤ 3 at 1 kHz; ``latency_p99_at_20k_ms`` ≤ 10; ``dropped_at_20k`` = 0 over ``soak_s`` ≥ 60 s;
+  ``fraction_of_raw`` ≥ 0.3. ``met`` has one boolean per target name.
+* ``streams``, ``frame_bytes``, ``cores``, ``load_average_1min`` (``before``, ``after``),
+  ``durations_s`` (what each phase was asked for), ``wall_s`` (the whole run).
+* ``quick``: true for ``--quick`` (one model, short phases at low rates: a smoke test, whose
+  figures mean nothing and whose targets are unmet by construction).
 
-Run: ``.venv/bin/python benchmarks/classifier_service.py [--quick] [--rate 50000] [--duration 12]``
+Run: ``.venv/bin/python benchmarks/classifier_service.py [--quick] [--model paper|tracking|both]``
 """
 
 from __future__ import annotations
@@ -50,67 +70,70 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
+import orjson
+import psutil
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
 
 import zenoh  # noqa: E402
 
 from shared import ares  # noqa: E402
-from shared.bus import client_config, open_router, open_session  # noqa: E402
+from shared.bus import client_config, free_tcp_endpoint, open_router, open_session  # noqa: E402
 from shared.codec import JointState, decode_message, encode_joint_state  # noqa: E402
 from shared.messages import ServiceStats  # noqa: E402
 from shared.primitive import PRIMITIVES_DIR, Primitive  # noqa: E402
 
 PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
-TARGETS = {"frames_per_s": 50_000, "lost": 0, "dropped": 0, "min_duration_s": 10.0,
-           "latency_p50_ms": 0.3, "latency_p99_ms": 3.0}
-DRAIN_TIMEOUT_S = 30.0
+TARGETS = {"frames_per_s": 50_000, "latency_p50_ms": 0.3, "latency_p50_vs_echo": 1.2, "latency_p99_ms": 3.0,
+           "latency_p99_at_20k_ms": 10.0, "dropped_at_20k": 0, "soak_s": 60.0, "fraction_of_raw": 0.3}
+STREAMS = 50
+FAST = 1e7  # an offered rate the publisher cannot reach: "as fast as it goes"
+DRAIN_IDLE_S = 10.0
+RECORDER_KEYS = ("mocap/**", "recognition/*/*", "service/**")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-# ------------------------------------------------------------------------------- publisher process
-def frames_for(primitive: Primitive, count: int = 200) -> np.ndarray:
-    """(count, 132) Ares frames performing the primitive's first exemplar (other DOFs at rest)."""
-    index = [ares.DOF_NAMES.index(d) for d in primitive.dofs]
+# ------------------------------------------------------------------------------- helper processes
+def frames_for(count: int = 200) -> np.ndarray:
+    """(count, 132) Ares frames performing the jab's first exemplar (other DOFs at rest)."""
+    jab = Primitive.load(PRIMITIVES_DIR / "jab.json")
     full = np.zeros((count, ares.DOF_COUNT))
-    full[:, index] = primitive.exemplar_trajectory(0, np.linspace(0.0, 1.0, count))
+    full[:, [ares.DOF_NAMES.index(d) for d in jab.dofs]] = jab.exemplar_trajectory(0, np.linspace(0.0, 1.0, count))
     return full
 
 
 def run_publisher(args: argparse.Namespace) -> int:
-    """Send frames at ``rate`` Hz round robin over ``streams`` streams for ``duration`` s, each stamped
-    with CLOCK_MONOTONIC at sending; print one JSON line (sent, first/last send time, rate)."""
+    """Send frames at ``rate`` Hz round robin over ``streams`` streams for ``duration`` s, each
+    stamped with CLOCK_MONOTONIC at sending; print one JSON line (sent, per stream, times)."""
     session = open_session(client_config(args.endpoint))
-    primitive = Primitive.load(args.primitive_file)
     congestion = zenoh.CongestionControl.BLOCK if args.congestion == "block" else zenoh.CongestionControl.DROP
-    pubs = [session.declare_publisher(f"mocap/{args.prefix}{i}/joint_states", congestion_control=congestion)
+    pubs = [session.declare_publisher(f"mocap/{args.prefix}{i:02d}/joint_states", congestion_control=congestion)
             for i in range(args.streams)]
-    # one encoded frame per trajectory sample; per send only seq (bytes 8..16) and stamp (16..24) are patched
+    # one encoded frame per trajectory sample; per send only seq (bytes 8..16) and stamp (16..24) change
     templates = [bytearray(encode_joint_state(JointState(ares.DOF_NAMES, q, stream="bench"), names_inline=False))
-                 for q in frames_for(primitive)]
+                 for q in frames_for()]
     seqs = [0] * args.streams
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + 15.0
     while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(0.3)
-    total = int(args.rate * args.duration)
+    total = int(args.rate * args.duration) if args.rate < FAST else None
     sent, start = 0, time.monotonic()
-    while sent < total:
-        due = min(total, int((time.monotonic() - start) * args.rate) + 1)
+    stop_at = start + args.duration
+    while True:
+        now = time.monotonic()
+        if now >= stop_at or (total is not None and sent >= total):
+            break
+        due = sent + 256 if total is None else min(total, int((now - start) * args.rate) + 1)
         while sent < due:
             s = sent % args.streams
             buf = templates[seqs[s] % len(templates)]
@@ -119,98 +142,209 @@ def run_publisher(args: argparse.Namespace) -> int:
             pubs[s].put(bytes(buf))
             seqs[s] += 1
             sent += 1
-        ahead = start + sent / args.rate - time.monotonic()
-        if ahead > 0.0005:  # ahead of schedule: yield the core instead of spinning
-            time.sleep(ahead)
+        if total is not None:
+            ahead = start + sent / args.rate - time.monotonic()
+            if ahead > 0.0005:  # ahead of schedule: yield the core instead of spinning
+                time.sleep(ahead)
     end = time.monotonic()
     time.sleep(0.2)
     session.close()
-    print(json.dumps({"sent": sent, "start": start, "end": end, "rate": sent / (end - start)}))
+    print(json.dumps({"sent": sent, "per_stream": seqs, "start": start, "end": end, "rate": sent / (end - start),
+                      "frame_bytes": len(templates[0])}))
     return 0
 
 
-# ------------------------------------------------------------------------------- orchestration
-class StatsWatch:
-    """Latest ServiceStats per classifier instance (from service/classifier/*/stats)."""
+def run_echo(args: argparse.Namespace) -> int:
+    """A bare zenoh-python process. ``--echo``: per frame heard, one 16-byte message (its seq and
+    stamp) back. ``--sink``: count the frames; print the count and the last arrival (CLOCK_MONOTONIC,
+    the publisher's clock too) when stdin closes."""
+    session = open_session(client_config(args.endpoint))
+    pubs: dict[str, zenoh.Publisher] = {}
+    count = [0, 0.0]
 
-    def __init__(self, session: zenoh.Session) -> None:
-        self.latest: dict[str, ServiceStats] = {}
-        self._sub = session.declare_subscriber("service/classifier/*/stats", self._on)
+    def on_frame(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        pub = pubs.get(key)
+        if pub is None:
+            pub = pubs[key] = session.declare_publisher("bench/echo/" + key.split("/")[1])
+        pub.put(sample.payload.to_bytes()[8:24])
 
-    def _on(self, sample: zenoh.Sample) -> None:
-        st = decode_message(ServiceStats, sample.payload.to_bytes())
-        self.latest[st.instance] = st
+    def on_count(sample: zenoh.Sample) -> None:
+        count[0] += 1
+        count[1] = time.monotonic()
 
-    def counters(self, instance: str) -> dict[str, int]:
-        st = self.latest.get(instance)
-        return dict(st.counters) if st else {}
+    sub = session.declare_subscriber("mocap/*/joint_states",
+                                     zenoh.handlers.Callback(on_frame if args.echo else on_count, indirect=False))
+    print("ready", flush=True)
+    try:
+        sys.stdin.read()  # until the benchmark closes our stdin
+    finally:
+        sub.undeclare()
+        print(json.dumps({"received": count[0], "last_arrival": count[1]}), flush=True)
+        session.close()
+    return 0
 
 
-class ResultClock:
-    """Arrival time − frame stamp of every result on a key expression, timed in the callback
-    (a callback wakes ~50 µs sooner than a channel's recv, measured)."""
+# ------------------------------------------------------------------------------- what comes back
+class Arrivals:
+    """Arrivals on a key expression, timed in the callback (a callback wakes ~50 µs sooner than a
+    channel's recv, measured). ``kind``: "frames" (count only), "echo" (seq, stamp) or "batch"
+    (RecognitionBatch: seq and stamp lists, counter). Per stream: frames delivered and seq gaps."""
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
+    def __init__(self, session: zenoh.Session, key: str, kind: str, primitives: int = 0) -> None:
+        self.kind, self.primitives = kind, primitives
+        self.lock = threading.Lock()
         self.latencies: list[float] = []
+        self.count = 0  # frames delivered
+        self.messages = 0
+        self.first_arrival = 0.0
         self.last_arrival = 0.0
+        self.next_seq: dict[str, int] = {}
+        self.gaps = 0
+        self.counter_gaps = 0
+        self.incomplete = 0  # result messages not listing every primitive
+        self._counter: dict[tuple[str, str], int] = {}
         self._sub = session.declare_subscriber(key, zenoh.handlers.Callback(self._on, indirect=False))
 
     def _on(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()
-        payload = sample.payload.to_bytes()
-        start = payload.index(b'"stamp":') + 8
-        self.latencies.append(now - float(payload[start:payload.index(b",", start)]))
-        self.last_arrival = now
+        if self.kind == "frames":
+            self.count += 1
+            self.last_arrival = now
+            return
+        p = sample.payload.to_bytes()
+        stream = str(sample.key_expr).rsplit("/", 1)[1]
+        with self.lock:  # Zenoh may call back from more than one thread
+            if self.kind == "echo":
+                seqs = [int.from_bytes(p[0:8], "little", signed=True)]
+                stamps = [float(np.frombuffer(p, "<f8", 1, 8)[0])]
+            else:
+                seqs, stamps = self._batch_fields(p, stream)
+            if not self.messages:
+                self.first_arrival = now
+            self.messages += 1
+            self.last_arrival = now
+            self.count += len(seqs)
+            self.latencies.extend([now - s for s in stamps])
+            expect = self.next_seq.get(stream, 0)
+            if seqs[0] != expect or seqs[-1] - seqs[0] + 1 != len(seqs):
+                last = expect - 1
+                for s in seqs:
+                    self.gaps += max(0, s - last - 1)
+                    last = s
+            self.next_seq[stream] = seqs[-1] + 1
 
-    @property
-    def count(self) -> int:
-        return len(self.latencies)
+    def _batch_fields(self, p: bytes, stream: str) -> tuple[list[int], list[float]]:
+        """seq and stamp of a RecognitionBatch without decoding all of it (the arrays of results
+        are most of the bytes; the first message of a stream and instance is decoded whole)."""
+        i = p.index(b'"seq":') + 6
+        seqs = orjson.loads(p[i:p.index(b"]", i) + 1])
+        i = p.index(b'"stamp":') + 8
+        stamps = orjson.loads(p[i:p.index(b"]", i) + 1])
+        i = p.index(b'"counter":') + 10
+        counter = int(p[i:p.index(b",", i)])
+        i = p.index(b'"instance":') + 11
+        instance = p[i:p.index(b",", i)].decode()
+        key = (instance, stream)
+        last = self._counter.get(key)
+        if last is None:
+            if len(orjson.loads(p)["primitives"]) != self.primitives:
+                self.incomplete += 1
+        elif counter != last + 1:
+            self.counter_gaps += max(0, counter - last - 1)
+        self._counter[key] = counter
+        return seqs, stamps
+
+    def lost(self, per_stream_sent: dict[str, int]) -> int:
+        """Frames sent and never delivered: gaps plus each stream's missing tail."""
+        with self.lock:
+            tail = sum(max(0, n - self.next_seq.get(stream, 0)) for stream, n in per_stream_sent.items())
+            return self.gaps + tail
 
     def close(self) -> None:
         self._sub.undeclare()
 
 
 def percentiles_ms(latencies_s: list[float], expected: int) -> dict:
-    """p50/p90/p99/max in ms over ``expected`` samples, the missing ones (lost) as infinite.
-    A percentile that lands on a lost sample is None (JSON null)."""
+    """p50/p99/max in ms over ``expected`` samples, the missing ones (lost) as infinite; a
+    percentile that falls on a lost sample is None (JSON null)."""
     lost = max(0, expected - len(latencies_s))
     values = np.concatenate([np.sort(np.asarray(latencies_s, dtype=float)), np.full(lost, np.inf)])
     if values.size == 0:
-        return {"p50": None, "p90": None, "p99": None, "max": None, "lost": lost}
+        return {"p50": None, "p99": None, "max": None, "sent": expected, "lost": lost}
 
     def pick(q: float) -> float | None:
         v = float(np.percentile(values, q, method="inverted_cdf"))  # an actual sample, no interpolation
         return round(v * 1e3, 4) if np.isfinite(v) else None
 
-    return {"p50": pick(50), "p90": pick(90), "p99": pick(99), "max": pick(100), "lost": lost}
+    return {"p50": pick(50), "p99": pick(99), "max": pick(100), "sent": expected, "lost": lost}
 
 
-def spawn(args: list[str]) -> subprocess.Popen:
+class StatsWatch:
+    """Latest ServiceStats per service/instance (service/*/*/stats)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.latest: dict[str, ServiceStats] = {}
+        self._sub = session.declare_subscriber("service/*/*/stats", self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        st = decode_message(ServiceStats, sample.payload.to_bytes())
+        self.latest[f"{st.service}/{st.instance}"] = st
+
+    def counters(self, member: str) -> dict[str, int]:
+        st = self.latest.get(member)
+        return dict(st.counters) if st else {}
+
+    def settled(self, member: str, timeout: float = 10.0) -> dict[str, int]:
+        """The member's counters once two stats periods agree."""
+        last, deadline = None, time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            now = self.counters(member)
+            if now == last:
+                return now
+            last = now
+            time.sleep(0.6)
+        return last or {}
+
+
+# ------------------------------------------------------------------------------- orchestration
+def spawn(args: list[str], **kw) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, *args], cwd=REPO, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen([sys.executable, *args], cwd=REPO, env=env, text=True, **kw)
 
 
 def stop(proc: subprocess.Popen) -> int:
-    proc.terminate()
+    if proc.poll() is None:
+        proc.terminate()
     try:
-        return proc.wait(20)
+        return proc.wait(30)
     except subprocess.TimeoutExpired:
         proc.kill()
         return proc.wait()
 
 
-def publish(endpoint: str, primitive_file: Path, rate: float, streams: int, duration: float, prefix: str,
-            congestion: str = "block") -> dict:
-    cmd = [str(Path(__file__).resolve()), "--publisher", "--endpoint", endpoint, "--primitive-file", str(primitive_file),
-           "--rate", str(rate), "--streams", str(streams), "--duration", str(duration), "--prefix", prefix,
-           "--congestion", congestion]
-    proc = spawn(cmd)
+def publish(endpoint: str, rate: float, streams: int, duration: float, prefix: str, congestion: str = "block") -> dict:
+    cmd = [str(Path(__file__).resolve()), "--publisher", "--endpoint", endpoint, "--rate", str(rate),
+           "--streams", str(streams), "--duration", str(duration), "--prefix", prefix, "--congestion", congestion]
+    proc = spawn(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     out, _ = proc.communicate(timeout=duration + 120)
     lines = [ln for ln in out.strip().splitlines() if ln.startswith("{")]
     if proc.returncode != 0 or not lines:
         raise RuntimeError(f"publisher failed ({proc.returncode}): {out[-2000:]}")
-    return json.loads(lines[-1])
+    sent = json.loads(lines[-1])
+    sent["streams"] = {f"{prefix}{i:02d}": n for i, n in enumerate(sent.pop("per_stream"))}
+    return sent
+
+
+def drain(arrivals: Arrivals, expected: int) -> None:
+    """Wait until ``expected`` frames were delivered, or nothing new came for DRAIN_IDLE_S."""
+    seen, idle_since = -1, time.monotonic()
+    while arrivals.count < expected:
+        if arrivals.count != seen:
+            seen, idle_since = arrivals.count, time.monotonic()
+        elif time.monotonic() - idle_since > DRAIN_IDLE_S:
+            return
+        time.sleep(0.02)
 
 
 def wait_until(pred, timeout: float) -> bool:
@@ -222,155 +356,258 @@ def wait_until(pred, timeout: float) -> bool:
     return pred()
 
 
-def primitive_files() -> dict[str, Path]:
-    found = {name: PRIMITIVES_DIR / f"{name}.json" for name in PRIMITIVES}
-    missing = [n for n, p in found.items() if not p.is_file()]
-    if missing:
-        raise SystemExit(f"benchmark needs models/primitives/{{{','.join(missing)}}}.json")
-    return found
-
-
-def classifier_cmd(endpoint: str, primitive_file: Path, instance: str, extra: list[str]) -> list[str]:
-    return ["-m", "services.classifier", str(primitive_file), "--connect", endpoint, "--instance", instance,
-            "--stats-period-s", "0.25", "--subscribe", "mocap/*/joint_states", *extra]
-
-
-def drain(clock: ResultClock, expected: int) -> None:
-    """Wait until ``expected`` results arrived, or nothing new arrived for DRAIN_TIMEOUT_S."""
-    seen, idle_since = -1, time.monotonic()
-    while clock.count < expected:
-        if clock.count != seen:
-            seen, idle_since = clock.count, time.monotonic()
-        elif time.monotonic() - idle_since > DRAIN_TIMEOUT_S:
-            return
-        time.sleep(0.02)
-
-
-def final_counters(stats: StatsWatch, instance: str, settle_s: float = 1.0) -> dict[str, int]:
-    """The classifier's counters once they stop changing (two stats periods alike)."""
-    last, deadline = None, time.monotonic() + 10.0
-    while time.monotonic() < deadline:
-        now = stats.counters(instance)
-        if now == last:
-            return now
-        last = now
-        time.sleep(settle_s / 2)
-    return last or {}
-
-
-# ------------------------------------------------------------------------------- scenarios
-def sustained(endpoint: str, session: zenoh.Session, stats: StatsWatch, files: dict[str, Path], rate: float,
-              streams: int, duration: float, extra: list[str], congestion: str) -> dict:
-    """One classifier at an offered rate for ``duration`` s: counts, span, latency of every frame."""
-    name, instance = "jab", "bench-sustained"
-    # lossless end to end by default (results BLOCK too): a shortfall shows as a lower rate
-    proc = spawn(classifier_cmd(endpoint, files[name], instance,
-                                [*extra, "--block-results"] if congestion == "block" else extra))
-    try:
-        if not wait_until(lambda: instance in stats.latest, 120):
-            raise RuntimeError("classifier did not start: " + (proc.stdout.read() if proc.poll() is not None else ""))
-        before = final_counters(stats, instance)
-        clock = ResultClock(session, f"recognition/mocap/*/{name}")
-        sent = publish(endpoint, files[name], rate, streams, duration, prefix="s", congestion=congestion)
-        drain(clock, sent["sent"])
-        clock.close()
-        after = final_counters(stats, instance)
-    finally:
+def bare_process(endpoint: str, mode: str) -> subprocess.Popen:
+    proc = spawn([str(Path(__file__).resolve()), f"--{mode}", "--endpoint", endpoint],
+                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    if proc.stdout.readline().strip() != "ready":
         stop(proc)
-    delta = {k: after.get(k, 0) - before.get(k, 0)
-             for k in ("frames_in", "frames_classified", "frames_rejected", "dropped", "results_published")}
-    span = (clock.last_arrival or sent["end"]) - sent["start"]
+        raise RuntimeError(f"the bare zenoh-python process ({mode}) did not start")
+    return proc
+
+
+def raw_throughput(endpoint: str, duration: float) -> dict:
+    """Publisher process → a bare subscriber process (as the service is a process of its own)."""
+    sink = bare_process(endpoint, "sink")
+    try:
+        time.sleep(0.3)
+        sent = publish(endpoint, FAST, STREAMS, duration, prefix="r")
+        time.sleep(0.5)  # BLOCK: everything sent is in flight or arrived; let it arrive
+    finally:
+        out, _ = sink.communicate("", timeout=60)
+    got = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    span = got["last_arrival"] - sent["start"]
+    return {"frames_per_s": got["received"] / span, "sent": sent["sent"], "received": got["received"],
+            "span_s": round(span, 3), "frame_bytes": sent["frame_bytes"]}
+
+
+def raw_echo(endpoint: str, session: zenoh.Session, duration: float) -> dict:
+    echo = bare_process(endpoint, "echo")
+    try:
+        arrivals = Arrivals(session, "bench/echo/*", "echo")
+        time.sleep(0.3)
+        sent = publish(endpoint, 1000, 1, duration, prefix="e")
+        drain(arrivals, sent["sent"])
+        arrivals.close()
+    finally:
+        echo.stdin.close()
+        stop(echo)
+    return percentiles_ms(arrivals.latencies, sent["sent"])
+
+
+class Service:
+    """The classifier service: one process hosting the five primitives with one model."""
+
+    def __init__(self, endpoint: str, stats: StatsWatch, model: str, extra: list[str]) -> None:
+        self.instance = f"bench-{model}"
+        self.member = f"classifier/{self.instance}"
+        self.stats = stats
+        self.proc = spawn(["-m", "services.classifier", *PRIMITIVES, "--model", model, "--connect", endpoint,
+                           "--instance", self.instance, "--stats-period-s", "0.5", "--subscribe", "mocap/*/joint_states",
+                           "--block-results", "--log-level", "WARNING", *extra])
+        if not wait_until(lambda: self.member in stats.latest or self.proc.poll() is not None, 300):
+            raise RuntimeError(f"classifier ({model}) did not start")
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"classifier ({model}) exited with {self.proc.returncode}")
+
+    def rss_mb(self) -> float:
+        return psutil.Process(self.proc.pid).memory_info().rss / 2**20
+
+    def close(self) -> None:
+        stop(self.proc)
+
+
+def service_run(endpoint: str, session: zenoh.Session, svc: Service, rate: float, streams: int, duration: float,
+                prefix: str, congestion: str = "block", during=None) -> tuple[dict, Arrivals]:
+    """Frames through the service; ``during(sent_thread_alive)`` runs in this thread while sending."""
+    arrivals = Arrivals(session, f"recognition/mocap/{prefix}$*", "batch", len(PRIMITIVES))
+    before = svc.stats.settled(svc.member)
+    time.sleep(0.3)
+    result: dict = {}
+    sender = threading.Thread(target=lambda: result.update(publish(endpoint, rate, streams, duration, prefix,
+                                                                       congestion)))
+    sender.start()
+    if during is not None:
+        during(sender)
+    sender.join()
+    if "sent" not in result:
+        raise RuntimeError("publisher failed")
+    drain(arrivals, result["sent"])
+    arrivals.close()
+    after = svc.stats.settled(svc.member)
+    result["lost"] = arrivals.lost(result["streams"])
+    result["service"] = {k: after.get(k, 0) - before.get(k, 0) for k in ("frames_in", "dropped")}
+    return result, arrivals
+
+
+def service_throughput(endpoint, session, svc: Service, duration: float) -> dict:
+    sent, got = service_run(endpoint, session, svc, FAST, STREAMS, duration, prefix="t")
+    span = (got.last_arrival or sent["end"]) - sent["start"]
+    return {"frames_per_s_received": got.count / span, "sent": sent["sent"], "delivered": got.count,
+            "lost": sent["lost"], "incomplete_messages": got.incomplete, "span_s": round(span, 3),
+            "sent_per_s": round(sent["rate"], 1), "result_messages": got.messages,
+            "frames_per_message": round(got.count / max(1, got.messages), 2),
+            "service_frames_in": sent["service"]["frames_in"], "service_dropped": sent["service"]["dropped"]}
+
+
+def service_latency(endpoint, session, svc: Service, duration: float) -> dict:
+    sent, got = service_run(endpoint, session, svc, 1000, 1, duration, prefix="l")
+    return percentiles_ms(got.latencies, sent["sent"])
+
+
+def service_soak(endpoint, session, stats: StatsWatch, svc: Service, rate: float, duration: float,
+                 tmp: Path) -> dict:
+    """20k frames/s over 50 streams for ``duration`` s, publisher DROP, with the recorder on."""
+    recorder_instance = f"bench-rec-{svc.instance}"
+    rec_member = f"recorder/{recorder_instance}"
+    rec = spawn(["-m", "services.recorder", "--connect", endpoint, "--mcap", str(tmp / f"{svc.instance}.mcap"),
+                 "--keys", *RECORDER_KEYS, "--no-liveliness", "--instance", recorder_instance,
+                 "--stats-period-s", "0.5", "--log-level", "WARNING"])
+    rss: dict[str, list[float]] = {"service": [], "recorder": []}
+    rec_ps = None
+    try:
+        if not wait_until(lambda: rec_member in stats.latest or rec.poll() is not None, 120) or rec.poll() is not None:
+            raise RuntimeError("recorder did not start")
+        rec_ps = psutil.Process(rec.pid)
+        rec_before = stats.settled(rec_member)
+
+        def sample_memory(sender: threading.Thread) -> None:
+            t0 = time.monotonic()
+            while sender.is_alive():
+                if time.monotonic() - t0 >= min(5.0, duration / 3):
+                    rss["service"].append(svc.rss_mb())
+                    rss["recorder"].append(rec_ps.memory_info().rss / 2**20)
+                time.sleep(0.5)
+
+        sent, got = service_run(endpoint, session, svc, rate, STREAMS, duration, prefix="z", congestion="drop",
+                                during=sample_memory)
+        rec_after = stats.settled(rec_member)
+    finally:
+        code = stop(rec)
+    rec_counts = {k: rec_after.get(k, 0) - rec_before.get(k, 0) for k in ("received", "seq_gaps", "writer_full")}
+    rec_counts["written"] = rec_after.get("written", 0) - rec_before.get("written", 0)
+    svc_rss, rec_rss = rss["service"] or [svc.rss_mb()], rss["recorder"] or [0.0]
     return {
-        "rate_offered": rate, "duration_s": round(sent["end"] - sent["start"], 3), "span_s": round(span, 3),
-        "drain_s": round(max(0.0, clock.last_arrival - sent["end"]), 3),
-        "sent": sent["sent"], "sent_per_s": round(sent["rate"], 1),
-        "received": delta["frames_in"], "classified": delta["frames_classified"], "dropped": delta["dropped"],
-        "rejected": delta["frames_rejected"], "results_published": delta["results_published"],
-        "results_received": clock.count, "lost": sent["sent"] - clock.count,
-        "latency_ms": percentiles_ms(clock.latencies, sent["sent"]),
+        "latency_ms_at_20k": percentiles_ms(got.latencies, sent["sent"]),
+        "dropped_at_20k": sent["lost"],
+        "rss_growth_percent": round(100.0 * (svc_rss[-1] - svc_rss[0]) / svc_rss[0], 2),
+        "at_20k": {"sent": sent["sent"], "sent_per_s": round(sent["rate"], 1), "delivered": got.count,
+                   "counter_gaps": got.counter_gaps, "incomplete_messages": got.incomplete,
+                   "service_dropped": sent["service"]["dropped"],
+                   "service_rss_mb": [round(svc_rss[0], 1), round(svc_rss[-1], 1)],
+                   "recorder": {**rec_counts, "rss_mb": [round(rec_rss[0], 1), round(rec_rss[-1], 1),
+                                                          round(max(rec_rss), 1)], "exit_code": code}},
     }
 
 
-def latency_1khz(endpoint: str, session: zenoh.Session, stats: StatsWatch, files: dict[str, Path],
-                 duration: float, extra: list[str]) -> dict:
-    """Five classifiers, one stream at 1 kHz: latency of every (frame, classifier) result."""
-    procs = [spawn(classifier_cmd(endpoint, path, f"bench-lat-{name}", extra)) for name, path in files.items()]
-    try:
-        if not wait_until(lambda: all(f"bench-lat-{n}" in stats.latest for n in files), 120):
-            raise RuntimeError("classifiers did not start")
-        clock = ResultClock(session, "recognition/mocap/*/*")
-        time.sleep(0.5)
-        sent = publish(endpoint, files["jab"], 1000, 1, duration, prefix="lat")
-        expected = sent["sent"] * len(files)
-        drain(clock, expected)
-        clock.close()
-    finally:
-        for p in procs:
-            stop(p)
-    return {**percentiles_ms(clock.latencies, expected), "results_received": clock.count, "expected": expected,
-            "classifiers": len(files)}
+def met(figures: dict, echo: dict, soak_s: float, quick: bool) -> dict[str, bool]:
+    lat, at20 = figures["latency_ms"], figures["latency_ms_at_20k"]
+    p50, p99, p99_20 = lat["p50"], lat["p99"], at20["p99"]
+    echo_p50 = echo["p50"]
+    return {
+        "frames_per_s": bool(not quick and figures["frames_per_s_received"] >= TARGETS["frames_per_s"]
+                             and figures["throughput"]["lost"] == 0),
+        "latency_p50_ms": p50 is not None and p50 <= TARGETS["latency_p50_ms"],
+        "latency_p50_vs_echo": p50 is not None and echo_p50 is not None
+                               and p50 <= TARGETS["latency_p50_vs_echo"] * echo_p50,
+        "latency_p99_ms": p99 is not None and p99 <= TARGETS["latency_p99_ms"],
+        "latency_p99_at_20k_ms": bool(not quick and p99_20 is not None and p99_20 <= TARGETS["latency_p99_at_20k_ms"]),
+        "dropped_at_20k": bool(not quick and figures["dropped_at_20k"] == 0 and soak_s >= TARGETS["soak_s"]),
+        "soak_s": soak_s >= TARGETS["soak_s"],
+        "fraction_of_raw": bool(not quick and figures["fraction_of_raw"] >= TARGETS["fraction_of_raw"]),
+    }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--sink", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
-    parser.add_argument("--primitive-file", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--prefix", default="s", help=argparse.SUPPRESS)
-    parser.add_argument("--rate", type=float, default=float(TARGETS["frames_per_s"]),
-                        help="offered frames/s of the sustained run (default: the target)")
-    parser.add_argument("--duration", type=float, default=12.0, help="seconds of sending in the sustained run")
-    parser.add_argument("--streams", type=int, default=50)
-    parser.add_argument("--congestion", choices=("block", "drop"), default="block",
-                        help="publisher (and result) congestion control in the sustained run (see the docstring)")
-    parser.add_argument("--quick", action="store_true", help="2 s at 5,000 frames/s and a 1 s latency run (smoke test)")
-    parser.add_argument("--classifier-args", default="", help="extra flags for the classifier processes")
+    parser.add_argument("--rate", type=float, default=FAST, help=argparse.SUPPRESS)
+    parser.add_argument("--streams", type=int, default=STREAMS, help=argparse.SUPPRESS)
+    parser.add_argument("--congestion", choices=("block", "drop"), default="block", help=argparse.SUPPRESS)
+    parser.add_argument("--model", choices=("paper", "tracking", "both"), default="both",
+                        help="recognizer model(s) the service runs (default both, one after the other)")
+    parser.add_argument("--duration", type=float, default=8.0, help="seconds of sending in each throughput phase")
+    parser.add_argument("--latency-s", type=float, default=5.0, help="seconds of each 1 kHz latency phase")
+    parser.add_argument("--soak-s", type=float, default=TARGETS["soak_s"], help="seconds of the 20k phase")
+    parser.add_argument("--soak-rate", type=float, default=20_000.0, help=argparse.SUPPRESS)
+    parser.add_argument("--quick", action="store_true", help="one model, ~1 s phases at low rates (smoke test)")
+    parser.add_argument("--classifier-args", default="", help="extra flags for the classifier process")
     args = parser.parse_args()
     if args.publisher:
         return run_publisher(args)
+    if args.echo or args.sink:
+        return run_echo(args)
 
+    wall0 = time.monotonic()
     load_before = os.getloadavg()[0]
-    files = primitive_files()
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    extra = args.classifier_args.split()
-    rate, duration = (5000.0, 2.0) if args.quick else (args.rate, args.duration)
+    if args.quick:
+        models = ["tracking" if args.model == "both" else args.model]
+        args.duration, args.latency_s, args.soak_s, args.soak_rate = 1.0, 1.0, 2.0, 2000.0
+    else:
+        models = ["paper", "tracking"] if args.model == "both" else [args.model]
+    endpoint = free_tcp_endpoint()
     router = open_router(endpoint)
     session = open_session(client_config(endpoint))
     stats = StatsWatch(session)
-    dims = {n: len(Primitive.load(p).dofs) for n, p in files.items()}
+    tmp = Path(tempfile.mkdtemp(prefix="ares-bench-classifier-"))
+    by_model: dict[str, dict] = {}
     try:
-        run = sustained(endpoint, session, stats, files, rate, args.streams, duration, extra, args.congestion)
-        print(json.dumps(run), file=sys.stderr)
-        lat = latency_1khz(endpoint, session, stats, files, 1.0 if args.quick else 5.0, extra)
+        raw = raw_throughput(endpoint, args.duration)
+        print(json.dumps({"raw": raw}), file=sys.stderr)
+        echo = raw_echo(endpoint, session, args.latency_s)
+        print(json.dumps({"raw_echo_latency_ms": echo}), file=sys.stderr)
+        for model in models:
+            svc = Service(endpoint, stats, model, args.classifier_args.split())
+            try:
+                thr = service_throughput(endpoint, session, svc, args.duration)
+                print(json.dumps({model: thr}), file=sys.stderr)
+                lat = service_latency(endpoint, session, svc, args.latency_s)
+                print(json.dumps({model: {"latency_ms": lat}}), file=sys.stderr)
+                soak = service_soak(endpoint, session, stats, svc, args.soak_rate, args.soak_s, tmp)
+                print(json.dumps({model: soak}), file=sys.stderr)
+            finally:
+                svc.close()
+            figures = {"frames_per_s_received": round(thr.pop("frames_per_s_received"), 1), "throughput": thr,
+                       "fraction_of_raw": round(thr["delivered"] / thr["span_s"] / raw["frames_per_s"], 4),
+                       "latency_ms": lat, **soak}
+            figures["targets_met"] = met(figures, echo, args.soak_s, args.quick)
+            by_model[model] = figures
+            for f in tmp.glob("*.mcap"):  # a 60 s soak writes about a GB
+                f.unlink()
     finally:
         session.close()
         router.close()
-    span = run["span_s"] or float("nan")
-    frames_per_s = run["results_received"] / span
-    at_load = run.pop("latency_ms")
+    model = "tracking" if "tracking" in by_model else models[0]
+    top = dict(by_model[model])
+    top_met = top.pop("targets_met")
     result = {
         "benchmark": "classifier_service",
-        "frames_per_s": round(frames_per_s, 1),
-        "frames_received_per_s": round(run["received"] / span, 1),
-        "frames_sent_per_s": run["sent_per_s"],
-        "sustained": run,
-        "latency_ms_at_rated_load": at_load,
-        "latency_ms_1khz_5_classifiers": lat,
-        "streams": args.streams,
-        "sender_congestion_control": args.congestion,
-        "primitive_dofs": dims,
-        "frame_joints": ares.DOF_COUNT,
+        "primitives": len(PRIMITIVES),
+        "model": model,
+        "frames_per_s_received": top["frames_per_s_received"],
+        "raw_zenoh_frames_per_s": round(raw["frames_per_s"], 1),
+        "fraction_of_raw": top["fraction_of_raw"],
+        "latency_ms": top["latency_ms"],
+        "raw_echo_latency_ms": echo,
+        "latency_ms_at_20k": top["latency_ms_at_20k"],
+        "dropped_at_20k": top["dropped_at_20k"],
+        "rss_growth_percent": top["rss_growth_percent"],
+        "throughput": top["throughput"],
+        "raw": {k: raw[k] for k in ("sent", "received", "span_s")},
+        "at_20k": top["at_20k"],
+        "by_model": by_model,
+        "targets": TARGETS,
+        "met": top_met,
+        "streams": STREAMS,
+        "frame_bytes": raw["frame_bytes"],
         "cores": os.cpu_count(),
         "load_average_1min": {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)},
-        "targets": TARGETS,
+        "durations_s": {"throughput": args.duration, "latency": args.latency_s, "soak": args.soak_s},
+        "wall_s": round(time.monotonic() - wall0, 1),
         "quick": args.quick,
-    }
-    p50, p99 = at_load["p50"], at_load["p99"]
-    result["targets_met"] = {
-        "frames_per_s": bool(frames_per_s >= TARGETS["frames_per_s"] and run["lost"] == 0 and run["dropped"] == 0
-                             and run["duration_s"] >= TARGETS["min_duration_s"]),
-        "latency_p50": p50 is not None and p50 <= TARGETS["latency_p50_ms"],
-        "latency_p99": p99 is not None and p99 <= TARGETS["latency_p99_ms"],
     }
     print(json.dumps(result))
     return 0
