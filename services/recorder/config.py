@@ -64,6 +64,8 @@ class RecorderConfig(ServiceConfig):
     foxglove: bool = field(default=True, metadata=_h(
         "write each figure's pose (foxglove.FrameTransforms) and shapes (foxglove.SceneUpdate) for Foxglove's 3D panel"))
     foxglove_hz: float = field(default=30.0, metadata=_h("max rate of those poses per stream, per second (0 = every frame)"))
+    foxglove_streams: int = field(default=8, metadata=_h(
+        "most streams given a Foxglove figure (a pose costs ~1 ms); more streams: joint states only, counted foxglove_skipped"))
     robot_model: str = field(default="models/robots/ares.xml", metadata=_h(
         "MuJoCo model posed from joint_states (Rerun, Foxglove)", metavar="FILE"))
     primitives: str = field(default="models/primitives", metadata=_h("primitive files whose joints get time-series plots"))
@@ -94,6 +96,8 @@ class RecorderConfig(ServiceConfig):
                               "--rerun-allow-remote to accept that")
         if not 0 < self.rerun_port < 65536:
             raise ConfigError(f"rerun_port must be a TCP port, got {self.rerun_port}")
+        if self.foxglove_streams < 0:
+            raise ConfigError("foxglove_streams must be ≥ 0")
         if self.rerun_robot_hz < 0 or self.foxglove_hz < 0:
             raise ConfigError("rerun_robot_hz and foxglove_hz must be ≥ 0")
         if not (self.mcap or self.rrd or self.rerun_connect or self.rerun_serve):

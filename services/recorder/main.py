@@ -117,7 +117,7 @@ class Recorder(Service):
         from shared.robot import Robot
 
         try:
-            return FoxgloveScene(Robot.load(resolve(cfg.robot_model)), hz=cfg.foxglove_hz)
+            return FoxgloveScene(Robot.load(resolve(cfg.robot_model)), hz=cfg.foxglove_hz, max_streams=cfg.foxglove_streams)
         except Exception as exc:  # a missing or broken model: record anyway, without the 3D robot
             self.log.warning("cannot load robot model %s (%s): no robot for Foxglove's 3D panel", cfg.robot_model, exc)
             return None
@@ -139,6 +139,8 @@ class Recorder(Service):
             self.gauges["mcap_bytes"] = float(self.writer.sink.bytes_written)
             self.counters["written"] = self.writer.sink.stats.messages
             self.counters["chunks"] = self.writer.sink.stats.chunks
+        if self.foxglove is not None:
+            self.counters["foxglove_skipped"] = self.foxglove.skipped
         if self.rerun is not None:
             self.counters["rerun_logged"] = self.rerun.logged
             self.counters["rerun_dropped"] = self.rerun.dropped

@@ -55,8 +55,13 @@ class FoxgloveScene:
     """Turns each stream's joint states into Foxglove records, at most ``hz`` poses per second of
     log time per stream (0: every frame)."""
 
-    def __init__(self, robot: Robot, hz: float = 30.0, places: FigurePlaces | None = None) -> None:
+    def __init__(self, robot: Robot, hz: float = 30.0, places: FigurePlaces | None = None,
+                 max_streams: int = 8) -> None:
         self.robot = robot
+        # a pose costs ~1 ms of Python (forward kinematics, a protobuf message per body): 50 streams
+        # at 30 Hz took more than a core, so only the first max_streams streams get a figure
+        self.max_streams = max_streams
+        self.skipped = 0  # frames of streams beyond max_streams (no figure; the joint states are recorded)
         self.period_ns = int(1e9 / hz) if hz > 0 else 0
         self.places = places or FigurePlaces()
         m = robot.model
@@ -64,6 +69,7 @@ class FoxgloveScene:
         self._parents = m.body_parentid.copy()
         self._last_ns: dict[str, int] = {}
         self._seq: dict[str, int] = {}
+        self._frames: dict[str, list[tuple[str, str]]] = {}  # per figure: (parent, child) frame of each body
 
     def records(self, topic: str, state: JointState, log_ns: int) -> list[Decoded]:
         """The records a joint-state frame on ``topic`` adds: none (rate limit), its transforms, and
@@ -72,6 +78,9 @@ class FoxgloveScene:
         base = f"{src}/{stream}"
         last = self._last_ns.get(base)
         if last is not None and 0 <= log_ns - last < self.period_ns:
+            return []
+        if last is None and len(self._last_ns) >= self.max_streams:
+            self.skipped += 1
             return []
         out = []
         if last is None:
@@ -99,17 +108,22 @@ class FoxgloveScene:
         local_pos = quat_rotate(inverse[parent], pos - pos[parent])
         local_quat = quat_multiply(inverse[parent], quat)
         msg = FrameTransforms()
+        seconds, nanos = divmod(int(stamp_ns), 1_000_000_000)  # what Timestamp.FromNanoseconds sets, once
         root = msg.transforms.add()
-        root.timestamp.FromNanoseconds(stamp_ns)
+        root.timestamp.seconds, root.timestamp.nanos = seconds, nanos
         root.parent_frame_id, root.child_frame_id = WORLD_FRAME, base
         root.translation.x, root.translation.y, root.translation.z = self.places.offset(base)
         root.rotation.w = 1.0
-        for b in range(1, len(self._bodies)):
+        frames = self._frames.get(base)
+        if frames is None:
+            frames = self._frames[base] = [(self.frame(base, int(parent[b])), self.frame(base, b))
+                                           for b in range(1, len(self._bodies))]
+        for (parent_frame, child_frame), p, r in zip(frames, local_pos[1:].tolist(), local_quat[1:].tolist()):
             t = msg.transforms.add()
-            t.timestamp.FromNanoseconds(stamp_ns)
-            t.parent_frame_id, t.child_frame_id = self.frame(base, int(parent[b])), self.frame(base, b)
-            t.translation.x, t.translation.y, t.translation.z = local_pos[b].tolist()
-            t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z = local_quat[b].tolist()
+            t.timestamp.seconds, t.timestamp.nanos = seconds, nanos
+            t.parent_frame_id, t.child_frame_id = parent_frame, child_frame
+            t.translation.x, t.translation.y, t.translation.z = p
+            t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z = r
         return msg
 
     def scene(self, base: str, stamp_ns: int) -> SceneUpdate:
