@@ -34,7 +34,8 @@ Keys of the JSON object (the last line printed):
 * ``frames_per_s_received``: phase 3: frames classified for all five primitives whose result
   reached this process, per second from the first frame sent to the last result received
   (backlog included). ``throughput``: its counts — ``sent``, ``delivered``, ``lost`` (sent −
-  delivered), ``span_s``, ``sent_per_s``, ``result_messages``, ``frames_per_message`` (mean),
+  delivered), ``incomplete_messages`` (result messages not listing all five primitives), ``span_s``,
+  ``sent_per_s``, ``result_messages``, ``frames_per_message`` (mean),
   ``service_frames_in`` and ``service_dropped`` (the service's own counters).
 * ``raw_zenoh_frames_per_s``: phase 1; ``raw``: its ``sent``, ``received``, ``span_s``.
 * ``fraction_of_raw``: frames_per_s_received / raw_zenoh_frames_per_s.
@@ -44,10 +45,14 @@ Keys of the JSON object (the last line printed):
 * ``latency_ms_at_20k``: phase 5, the same over every frame sent in the soak.
 * ``dropped_at_20k``: phase 5, frames sent whose result never arrived (sequence gaps and a missing
   tail, per stream). ``at_20k``: the soak's ``sent``, ``sent_per_s``, ``delivered``,
-  ``counter_gaps`` (result messages missing: gaps in RecognitionBatch.counter),
+  ``result_messages``, ``frames_per_message`` (mean),
+  ``counter_gaps`` (result messages missing: gaps in RecognitionBatch.counter), ``incomplete_messages``,
   ``service_dropped`` (gaps the service saw in its input), ``service_rss_mb`` (after 5 s, at the
   end), and ``recorder``: its ``received``, ``written``, ``seq_gaps`` (frames it never got),
   ``writer_full``, ``rss_mb`` (after 5 s, at the end, peak), ``exit_code``.
+* ``raw_dropped_at_20k``: the control of phase 5 without the service: the same publisher, streams,
+  rate and DROP into a bare subscriber process for min(soak, 20) s, frames it never got;
+  ``raw_at_20k``: its ``sent``, ``sent_per_s``, ``received``, ``lost``, ``seconds``.
 * ``rss_growth_percent``: the service's resident memory growth over the soak, from 5 s in to the
   end, in percent.
 * ``by_model``: per model run, every key above that is about the service (``frames_per_s_received``,
@@ -57,8 +62,9 @@ Keys of the JSON object (the last line printed):
   ``latency_p50_ms`` ≤ 0.3 and ≤ ``latency_p50_vs_echo`` (1.2) × the raw echo's p50; ``latency_p99_ms``
   ≤ 3 at 1 kHz; ``latency_p99_at_20k_ms`` ≤ 10; ``dropped_at_20k`` = 0 over ``soak_s`` ≥ 60 s;
   ``fraction_of_raw`` ≥ 0.3. ``met`` has one boolean per target name.
-* ``streams``, ``frame_bytes``, ``cores``, ``load_average_1min`` (``before``, ``after``),
-  ``durations_s`` (what each phase was asked for), ``wall_s`` (the whole run).
+* ``streams``, ``frame_bytes``, ``cores``, ``load_average_1min``, ``durations_s``, ``wall_s``: streams
+  of the throughput and soak phases, bytes of one frame, CPUs, the 1-minute load average
+  (``before`` and ``after`` the run), the seconds each phase was asked for, the run's seconds.
 * ``quick``: true for ``--quick`` (one model, short phases at low rates: a smoke test, whose
   figures mean nothing and whose targets are unmet by construction).
 
@@ -91,7 +97,6 @@ from shared import ares  # noqa: E402
 from shared.bus import client_config, free_tcp_endpoint, open_router, open_session  # noqa: E402
 from shared.codec import JointState, decode_message, encode_joint_state  # noqa: E402
 from shared.messages import ServiceStats  # noqa: E402
-from shared.primitive import PRIMITIVES_DIR, Primitive  # noqa: E402
 
 PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
 TARGETS = {"frames_per_s": 50_000, "latency_p50_ms": 0.3, "latency_p50_vs_echo": 1.2, "latency_p99_ms": 3.0,
@@ -100,11 +105,15 @@ STREAMS = 50
 FAST = 1e7  # an offered rate the publisher cannot reach: "as fast as it goes"
 DRAIN_IDLE_S = 10.0
 RECORDER_KEYS = ("mocap/**", "recognition/*/*", "service/**")
+RECORDER_SETTLE = ("seq_gaps", "writer_full")
+RAW_DROP_S = 20.0  # the raw control of the 20k soak (a third of it, to keep a full run within ~5 minutes)
 
 
 # ------------------------------------------------------------------------------- helper processes
 def frames_for(count: int = 200) -> np.ndarray:
     """(count, 132) Ares frames performing the jab's first exemplar (other DOFs at rest)."""
+    from shared.primitive import PRIMITIVES_DIR, Primitive  # numba and scipy: seconds, so only here
+
     jab = Primitive.load(PRIMITIVES_DIR / "jab.json")
     full = np.zeros((count, ares.DOF_COUNT))
     full[:, [ares.DOF_NAMES.index(d) for d in jab.dofs]] = jab.exemplar_trajectory(0, np.linspace(0.0, 1.0, count))
@@ -120,7 +129,7 @@ def run_publisher(args: argparse.Namespace) -> int:
             for i in range(args.streams)]
     # one encoded frame per trajectory sample; per send only seq (bytes 8..16) and stamp (16..24) change
     templates = [bytearray(encode_joint_state(JointState(ares.DOF_NAMES, q, stream="bench"), names_inline=False))
-                 for q in frames_for()]
+                 for q in np.load(args.frames)]
     seqs = [0] * args.streams
     deadline = time.monotonic() + 15.0
     while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:
@@ -154,35 +163,64 @@ def run_publisher(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_echo(args: argparse.Namespace) -> int:
-    """A bare zenoh-python process. ``--echo``: per frame heard, one 16-byte message (its seq and
-    stamp) back. ``--sink``: count the frames; print the count and the last arrival (CLOCK_MONOTONIC,
-    the publisher's clock too) when stdin closes."""
+def run_bare(args: argparse.Namespace) -> int:
+    """A bare zenoh-python process subscribed to every joint stream, told what to do on stdin, one
+    command a line: ``count`` (count the frames heard in a callback), ``echo`` (per frame heard,
+    put one 16-byte message, its seq and stamp, on bench/echo/{stream}), ``report`` (print the
+    count and the last arrival, CLOCK_MONOTONIC as the publisher's stamps, then start over)."""
     session = open_session(client_config(args.endpoint))
     pubs: dict[str, zenoh.Publisher] = {}
-    count = [0, 0.0]
+    state = {"echo": False, "count": 0, "last": 0.0}
 
     def on_frame(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        pub = pubs.get(key)
-        if pub is None:
-            pub = pubs[key] = session.declare_publisher("bench/echo/" + key.split("/")[1])
-        pub.put(sample.payload.to_bytes()[8:24])
+        if state["echo"]:
+            key = str(sample.key_expr)
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = session.declare_publisher("bench/echo/" + key.split("/")[1])
+            pub.put(sample.payload.to_bytes()[8:24])
+        else:
+            state["count"] += 1
+            state["last"] = time.monotonic()
 
-    def on_count(sample: zenoh.Sample) -> None:
-        count[0] += 1
-        count[1] = time.monotonic()
-
-    sub = session.declare_subscriber("mocap/*/joint_states",
-                                     zenoh.handlers.Callback(on_frame if args.echo else on_count, indirect=False))
+    sub = session.declare_subscriber("mocap/*/joint_states", zenoh.handlers.Callback(on_frame, indirect=False))
     print("ready", flush=True)
     try:
-        sys.stdin.read()  # until the benchmark closes our stdin
+        for line in sys.stdin:
+            command = line.strip()
+            if command == "report":
+                print(json.dumps({"received": state["count"], "last_arrival": state["last"]}), flush=True)
+                state["count"], state["last"] = 0, 0.0
+            elif command in ("echo", "count"):
+                state["echo"] = command == "echo"
+                print("ok", flush=True)
     finally:
         sub.undeclare()
-        print(json.dumps({"received": count[0], "last_arrival": count[1]}), flush=True)
         session.close()
     return 0
+
+
+class Bare:
+    """The bare zenoh-python process, started once for the raw phases."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.proc = spawn([str(Path(__file__).resolve()), "--bare", "--endpoint", endpoint],
+                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        if self.proc.stdout.readline().strip() != "ready":
+            stop(self.proc)
+            raise RuntimeError("the bare zenoh-python process did not start")
+
+    def command(self, what: str) -> str:
+        self.proc.stdin.write(what + "\n")
+        self.proc.stdin.flush()
+        return self.proc.stdout.readline().strip()
+
+    def report(self) -> dict:
+        return json.loads(self.command("report"))
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        stop(self.proc)
 
 
 # ------------------------------------------------------------------------------- what comes back
@@ -295,15 +333,16 @@ class StatsWatch:
         st = self.latest.get(member)
         return dict(st.counters) if st else {}
 
-    def settled(self, member: str, timeout: float = 10.0) -> dict[str, int]:
-        """The member's counters once two stats periods agree."""
+    def settled(self, member: str, timeout: float = 10.0, names: tuple[str, ...] | None = None) -> dict[str, int]:
+        """The member's counters once two stats periods agree (on ``names``, default all)."""
         last, deadline = None, time.monotonic() + timeout
         while time.monotonic() < deadline:
             now = self.counters(member)
-            if now == last:
+            if last is not None and ({k: now.get(k) for k in names} == {k: last.get(k) for k in names}
+                                     if names else now == last):
                 return now
             last = now
-            time.sleep(0.6)
+            time.sleep(0.25)  # > the stats period (0.2 s)
         return last or {}
 
 
@@ -323,8 +362,12 @@ def stop(proc: subprocess.Popen) -> int:
         return proc.wait()
 
 
+FRAMES_FILE: list[Path] = []  # the publisher's frames (.npy), written once by main()
+
+
 def publish(endpoint: str, rate: float, streams: int, duration: float, prefix: str, congestion: str = "block") -> dict:
-    cmd = [str(Path(__file__).resolve()), "--publisher", "--endpoint", endpoint, "--rate", str(rate),
+    cmd = [str(Path(__file__).resolve()), "--publisher", "--endpoint", endpoint, "--frames", str(FRAMES_FILE[0]),
+           "--rate", str(rate),
            "--streams", str(streams), "--duration", str(duration), "--prefix", prefix, "--congestion", congestion]
     proc = spawn(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     out, _ = proc.communicate(timeout=duration + 120)
@@ -336,13 +379,13 @@ def publish(endpoint: str, rate: float, streams: int, duration: float, prefix: s
     return sent
 
 
-def drain(arrivals: Arrivals, expected: int) -> None:
-    """Wait until ``expected`` frames were delivered, or nothing new came for DRAIN_IDLE_S."""
+def drain(arrivals: Arrivals, expected: int, idle_s: float = DRAIN_IDLE_S) -> None:
+    """Wait until ``expected`` frames were delivered, or nothing new came for ``idle_s``."""
     seen, idle_since = -1, time.monotonic()
     while arrivals.count < expected:
         if arrivals.count != seen:
             seen, idle_since = arrivals.count, time.monotonic()
-        elif time.monotonic() - idle_since > DRAIN_IDLE_S:
+        elif time.monotonic() - idle_since > idle_s:
             return
         time.sleep(0.02)
 
@@ -356,41 +399,39 @@ def wait_until(pred, timeout: float) -> bool:
     return pred()
 
 
-def bare_process(endpoint: str, mode: str) -> subprocess.Popen:
-    proc = spawn([str(Path(__file__).resolve()), f"--{mode}", "--endpoint", endpoint],
-                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    if proc.stdout.readline().strip() != "ready":
-        stop(proc)
-        raise RuntimeError(f"the bare zenoh-python process ({mode}) did not start")
-    return proc
-
-
-def raw_throughput(endpoint: str, duration: float) -> dict:
-    """Publisher process → a bare subscriber process (as the service is a process of its own)."""
-    sink = bare_process(endpoint, "sink")
-    try:
-        time.sleep(0.3)
-        sent = publish(endpoint, FAST, STREAMS, duration, prefix="r")
-        time.sleep(0.5)  # BLOCK: everything sent is in flight or arrived; let it arrive
-    finally:
-        out, _ = sink.communicate("", timeout=60)
-    got = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+def raw_throughput(bare: Bare, endpoint: str, duration: float) -> dict:
+    """Publisher process → the bare subscriber process (as the service is a process of its own)."""
+    bare.command("count")
+    bare.report()
+    time.sleep(0.3)
+    sent = publish(endpoint, FAST, STREAMS, duration, prefix="r")
+    time.sleep(0.5)  # BLOCK: everything sent is in flight or arrived; let it arrive
+    got = bare.report()
     span = got["last_arrival"] - sent["start"]
     return {"frames_per_s": got["received"] / span, "sent": sent["sent"], "received": got["received"],
             "span_s": round(span, 3), "frame_bytes": sent["frame_bytes"]}
 
 
-def raw_echo(endpoint: str, session: zenoh.Session, duration: float) -> dict:
-    echo = bare_process(endpoint, "echo")
-    try:
-        arrivals = Arrivals(session, "bench/echo/*", "echo")
-        time.sleep(0.3)
-        sent = publish(endpoint, 1000, 1, duration, prefix="e")
-        drain(arrivals, sent["sent"])
-        arrivals.close()
-    finally:
-        echo.stdin.close()
-        stop(echo)
+def raw_drop(bare: Bare, endpoint: str, rate: float, duration: float) -> dict:
+    """Phase 5's load (50 streams, ``rate`` frames/s, congestion control DROP) into the bare
+    subscriber process: what zenoh-python itself loses at that rate on this machine."""
+    bare.command("count")
+    bare.report()
+    sent = publish(endpoint, rate, STREAMS, duration, prefix="d", congestion="drop")
+    time.sleep(0.5)
+    got = bare.report()
+    return {"sent": sent["sent"], "sent_per_s": round(sent["rate"], 1), "received": got["received"],
+            "lost": sent["sent"] - got["received"], "seconds": duration}
+
+
+def raw_echo(bare: Bare, endpoint: str, session: zenoh.Session, duration: float) -> dict:
+    bare.command("echo")
+    arrivals = Arrivals(session, "bench/echo/*", "echo")
+    time.sleep(0.3)
+    sent = publish(endpoint, 1000, 1, duration, prefix="e")
+    drain(arrivals, sent["sent"])
+    arrivals.close()
+    bare.command("count")
     return percentiles_ms(arrivals.latencies, sent["sent"])
 
 
@@ -402,7 +443,7 @@ class Service:
         self.member = f"classifier/{self.instance}"
         self.stats = stats
         self.proc = spawn(["-m", "services.classifier", *PRIMITIVES, "--model", model, "--connect", endpoint,
-                           "--instance", self.instance, "--stats-period-s", "0.5", "--subscribe", "mocap/*/joint_states",
+                           "--instance", self.instance, "--stats-period-s", "0.2", "--subscribe", "mocap/*/joint_states",
                            "--block-results", "--log-level", "WARNING", *extra])
         if not wait_until(lambda: self.member in stats.latest or self.proc.poll() is not None, 300):
             raise RuntimeError(f"classifier ({model}) did not start")
@@ -431,7 +472,8 @@ def service_run(endpoint: str, session: zenoh.Session, svc: Service, rate: float
     sender.join()
     if "sent" not in result:
         raise RuntimeError("publisher failed")
-    drain(arrivals, result["sent"])
+    # with DROP, lost frames never come: a shorter wait for nothing new
+    drain(arrivals, result["sent"], DRAIN_IDLE_S if congestion == "block" else 2.0)
     arrivals.close()
     after = svc.stats.settled(svc.member)
     result["lost"] = arrivals.lost(result["streams"])
@@ -461,14 +503,15 @@ def service_soak(endpoint, session, stats: StatsWatch, svc: Service, rate: float
     rec_member = f"recorder/{recorder_instance}"
     rec = spawn(["-m", "services.recorder", "--connect", endpoint, "--mcap", str(tmp / f"{svc.instance}.mcap"),
                  "--keys", *RECORDER_KEYS, "--no-liveliness", "--instance", recorder_instance,
-                 "--stats-period-s", "0.5", "--log-level", "WARNING"])
+                 "--stats-period-s", "0.2", "--log-level", "WARNING"])
     rss: dict[str, list[float]] = {"service": [], "recorder": []}
     rec_ps = None
     try:
         if not wait_until(lambda: rec_member in stats.latest or rec.poll() is not None, 120) or rec.poll() is not None:
             raise RuntimeError("recorder did not start")
         rec_ps = psutil.Process(rec.pid)
-        rec_before = stats.settled(rec_member)
+        # the recorder records service/** (its own stats too): received and written never stand still
+        rec_before = stats.settled(rec_member, names=RECORDER_SETTLE)
 
         def sample_memory(sender: threading.Thread) -> None:
             t0 = time.monotonic()
@@ -480,7 +523,7 @@ def service_soak(endpoint, session, stats: StatsWatch, svc: Service, rate: float
 
         sent, got = service_run(endpoint, session, svc, rate, STREAMS, duration, prefix="z", congestion="drop",
                                 during=sample_memory)
-        rec_after = stats.settled(rec_member)
+        rec_after = stats.settled(rec_member, names=RECORDER_SETTLE)
     finally:
         code = stop(rec)
     rec_counts = {k: rec_after.get(k, 0) - rec_before.get(k, 0) for k in ("received", "seq_gaps", "writer_full")}
@@ -491,6 +534,7 @@ def service_soak(endpoint, session, stats: StatsWatch, svc: Service, rate: float
         "dropped_at_20k": sent["lost"],
         "rss_growth_percent": round(100.0 * (svc_rss[-1] - svc_rss[0]) / svc_rss[0], 2),
         "at_20k": {"sent": sent["sent"], "sent_per_s": round(sent["rate"], 1), "delivered": got.count,
+                   "result_messages": got.messages, "frames_per_message": round(got.count / max(1, got.messages), 2),
                    "counter_gaps": got.counter_gaps, "incomplete_messages": got.incomplete,
                    "service_dropped": sent["service"]["dropped"],
                    "service_rss_mb": [round(svc_rss[0], 1), round(svc_rss[-1], 1)],
@@ -517,13 +561,18 @@ def met(figures: dict, echo: dict, soak_s: float, quick: bool) -> dict[str, bool
     }
 
 
+def note(what: str, value, wall0: float) -> None:
+    """Progress on stderr: a phase's figures and the run's seconds so far."""
+    print(json.dumps({what: value, "at_s": round(time.monotonic() - wall0, 1)}), file=sys.stderr)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
-    parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
-    parser.add_argument("--sink", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--bare", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--prefix", default="s", help=argparse.SUPPRESS)
+    parser.add_argument("--frames", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--rate", type=float, default=FAST, help=argparse.SUPPRESS)
     parser.add_argument("--streams", type=int, default=STREAMS, help=argparse.SUPPRESS)
     parser.add_argument("--congestion", choices=("block", "drop"), default="block", help=argparse.SUPPRESS)
@@ -538,14 +587,14 @@ def main() -> int:
     args = parser.parse_args()
     if args.publisher:
         return run_publisher(args)
-    if args.echo or args.sink:
-        return run_echo(args)
+    if args.bare:
+        return run_bare(args)
 
     wall0 = time.monotonic()
     load_before = os.getloadavg()[0]
     if args.quick:
         models = ["tracking" if args.model == "both" else args.model]
-        args.duration, args.latency_s, args.soak_s, args.soak_rate = 1.0, 1.0, 2.0, 2000.0
+        args.duration, args.latency_s, args.soak_s, args.soak_rate = 0.5, 0.5, 1.0, 2000.0
     else:
         models = ["paper", "tracking"] if args.model == "both" else [args.model]
     endpoint = free_tcp_endpoint()
@@ -553,21 +602,30 @@ def main() -> int:
     session = open_session(client_config(endpoint))
     stats = StatsWatch(session)
     tmp = Path(tempfile.mkdtemp(prefix="ares-bench-classifier-"))
+    FRAMES_FILE.append(tmp / "frames.npy")
+    np.save(FRAMES_FILE[0], frames_for())
     by_model: dict[str, dict] = {}
     try:
-        raw = raw_throughput(endpoint, args.duration)
-        print(json.dumps({"raw": raw}), file=sys.stderr)
-        echo = raw_echo(endpoint, session, args.latency_s)
-        print(json.dumps({"raw_echo_latency_ms": echo}), file=sys.stderr)
+        bare = Bare(endpoint)
+        try:
+            raw = raw_throughput(bare, endpoint, args.duration)
+            note("raw", raw, wall0)
+            echo = raw_echo(bare, endpoint, session, args.latency_s)
+            note("raw_echo_latency_ms", echo, wall0)
+            raw20 = raw_drop(bare, endpoint, args.soak_rate, min(args.soak_s, RAW_DROP_S))
+            note("raw_at_20k", raw20, wall0)
+        finally:
+            bare.close()
         for model in models:
             svc = Service(endpoint, stats, model, args.classifier_args.split())
+            note(model, "started", wall0)
             try:
                 thr = service_throughput(endpoint, session, svc, args.duration)
-                print(json.dumps({model: thr}), file=sys.stderr)
+                note(model, thr, wall0)
                 lat = service_latency(endpoint, session, svc, args.latency_s)
-                print(json.dumps({model: {"latency_ms": lat}}), file=sys.stderr)
+                note(model, {"latency_ms": lat}, wall0)
                 soak = service_soak(endpoint, session, stats, svc, args.soak_rate, args.soak_s, tmp)
-                print(json.dumps({model: soak}), file=sys.stderr)
+                note(model, soak, wall0)
             finally:
                 svc.close()
             figures = {"frames_per_s_received": round(thr.pop("frames_per_s_received"), 1), "throughput": thr,
@@ -597,6 +655,8 @@ def main() -> int:
         "rss_growth_percent": top["rss_growth_percent"],
         "throughput": top["throughput"],
         "raw": {k: raw[k] for k in ("sent", "received", "span_s")},
+        "raw_dropped_at_20k": raw20["lost"],
+        "raw_at_20k": raw20,
         "at_20k": top["at_20k"],
         "by_model": by_model,
         "targets": TARGETS,

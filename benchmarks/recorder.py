@@ -33,8 +33,8 @@ Keys of the JSON object (the last line printed):
 * ``rrd_msgs_per_s``: messages/s through the Rerun logger into an .rrd in this process (joint
   frames 1:1 with recognition results, ``rrd_messages`` of them; robot posed at ``rrd_robot_hz``;
   ``rrd_bytes`` written) — no target, for information.
-* ``dof``, ``mcap_bytes``, ``recorder_exit_code`` (of the SIGTERM), ``load_average_1min``
-  (``before``, ``after``).
+* ``dof``, ``mcap_bytes``, ``recorder_exit_code``, ``load_average_1min``: joints per frame, the file's
+  size, the recorder's exit code after SIGTERM, the 1-minute load average (``before``, ``after``).
 * ``targets``, ``met``: ``kept_fraction`` = 1 (nothing lost at the load), ``rss_peak_mb`` ≤ 1,000
   (bounded), ``msgs_per_s`` ≥ 20,000 with lost = 0; ``met`` one boolean each, and exit 0 in all.
 * ``quick``: true for ``--quick`` (1 s of load at 5,000 frames/s, one burst of 5,000, 2,000 Rerun
