@@ -417,3 +417,26 @@ def test_a_recognition_batch_is_recorded_timed_by_its_last_frame_and_numbered_by
     assert rec.error is None and rec.schema == "RecognitionBatch" and rec.data == payload
     assert (rec.publish_ns, rec.sequence) == (50_000_000, 7)
     jsonschema.validate(json.loads(rec.data), json.loads(schema_bytes("RecognitionBatch")))
+
+
+def test_blocks_split_at_chunk_bounds_and_rotate_like_single_writes(tmp_path):
+    sink = McapSink(tmp_path / "r.mcap", chunk_bytes=8 * 1024, rotate_bytes=20 * 1024)
+    dec = Decoder()
+    keys_, payloads = stream_frames(120)
+    for start in range(0, 120, 40):
+        block = joint_block(dec, keys_[start:start + 40], payloads[start:start + 40])
+        sink.write_rows(block.keys, block.schema, block.rows, log_ns=block.publish_ns, publish_ns=block.publish_ns,
+                        sequences=block.sequences)
+    sink.close()
+    width = block.rows.shape[1] + 31
+    files = sink.stats.files
+    assert len(files) > 3 and sink.stats.messages == 120
+    seen = []
+    for path in files:
+        messages, _, summary = read_all(path)
+        assert summary.statistics.message_count == len(messages)
+        assert all(len(ros2_decode(m.data).position) == 132 for _, _, m in messages)
+        # a chunk closes at the first message that takes it to chunk_bytes (plus its schema and channels)
+        assert all(ci.uncompressed_size < 8 * 1024 + width + 2048 for ci in summary.chunk_indexes)
+        seen += [(c.topic, m.sequence) for _, c, m in messages]
+    assert sorted(seen) == sorted((k, i // 3) for i, k in enumerate(keys_))
