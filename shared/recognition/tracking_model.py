@@ -75,7 +75,9 @@ class TrackingOptions:
     still_sigmas: float = 4.0  # … this many × (this speed × frame + noise) between frames
     rest_hold_s: float = 0.05  # a movement starts from a rest held this long (the body settles first) …
     early_onset_factor: float = 1e-3  # … an earlier start is a priori this much less likely (0: never)
-    timing_jitter_s: float = 0.0  # timing uncertainty: σ grows with speed (0 for the robot's clock)
+    timing_jitter_s: float = 0.0  # the body runs this much (σ, s) ahead of or behind a track's clock: a
+    # moving DOF's σ grows by this × its speed. 0 for the lockstep robot; 0.01 (one control tick) for a
+    # controller that misses ticks under load (real-time pace), see docs/recognition.md
     response_delay_s: float = 0.001  # the body follows a movement's plan this much later (the robot's
     # servos; the end-timing optimum on the ares training set, seed 1); movements end on the plan's clock
     noise_deg: float | None = None  # joint noise; None: estimated online from each stream

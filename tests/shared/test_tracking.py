@@ -387,3 +387,62 @@ def test_a_punch_of_an_actor_left_out_of_the_fit(rec, options):
     assert recall >= 0.7, recall
     robot = rec.batch(columns(rec, result.q), result.times)
     assert not robot.decision.any()
+
+
+# ----------------------------------------------------------------------------- commands arriving late
+def _perform(requests, command_delay=None):
+    from services.controller.main import ControllerConfig, build_controller
+    from shared.control.lockstep import LockstepRobot
+
+    robot = LockstepRobot(build_controller(ControllerConfig(max_queue=len(requests) + 1)), command_delay=command_delay)
+    for r in requests:
+        assert robot.submit(r).accepted
+    robot.run_until_idle(max_s=60.0)
+    robot.run(0.3)
+    return robot
+
+
+def test_a_robot_whose_commands_arrive_late_is_recognized_with_a_tick_of_timing_jitter(prims):
+    """The controller stalling 1-4 ticks, 20 times a second (real-time pace under load): the servos
+    hold old targets and the arm falls degrees behind its plan, yet with one control tick of timing
+    jitter the movements are recognized."""
+    rec = TrackingRecognizer(prims, timing_jitter_s=0.01)
+    from shared.control.lockstep import stall_delays
+    from shared.evaluation.ares_dataset import AresSpec, plan_requests
+    from shared.evaluation.labels import movements_from_events, onset_mask as first_100_ms
+
+    requests = plan_requests(AresSpec(seed=0, movements=10))
+    lagged = _perform(requests, stall_delays(20.0, 4, seed=100))
+    on_time = _perform(requests)
+    n = min(len(lagged.times), len(on_time.times))
+    assert np.degrees(np.abs(lagged.frames[:n] - on_time.frames[:n]).max()) > 5.0  # the lag is real
+    out = rec.batch(columns(rec, lagged.frames), lagged.times, rec.new_stream())
+    movements = movements_from_events(lagged.events)
+    onset = first_100_ms(lagged.times, movements)
+    recalled, own, others = 0, [], []
+    for m in movements:
+        inside = (lagged.times >= m.start - 1e-6) & (lagged.times <= m.end + 1e-6)
+        k = rec.primitives.index(m.label)
+        hit = out.decision[inside & ~onset, k]
+        own.append(hit)
+        recalled += hit.mean() >= 0.9
+    outside = np.ones(len(lagged.times), bool)
+    for m in movements:
+        outside &= ~((lagged.times >= m.start - 1e-6) & (lagged.times <= m.end + 1e-6))
+    assert np.concatenate(own).mean() >= 0.85
+    assert recalled >= 8, f"{recalled} of {len(movements)} movements recalled on ≥ 90 % of their frames"
+    assert out.decision[outside].mean() <= 0.005
+
+
+def test_commands_on_time_leave_the_lockstep_robot_as_it_was():
+    from shared.control.lockstep import stall_delays
+    from shared.evaluation.ares_dataset import AresSpec, plan_requests
+
+    requests = plan_requests(AresSpec(seed=1, movements=1))
+    a, b = _perform(requests), _perform(requests, lambda i: 0)
+    assert np.array_equal(a.frames, b.frames)
+    d1, d2 = stall_delays(10.0, 4, seed=3), stall_delays(10.0, 4, seed=3)
+    seq = [d1(i) for i in range(500)]
+    assert seq == [d2(i) for i in range(500)] and max(seq) <= 4 and 0 < sum(s > 0 for s in seq) < 250
+    with pytest.raises(ValueError):
+        stall_delays(200.0, 4, seed=0)
