@@ -5,6 +5,13 @@ mocap data (``mocap_path``: a clear failure when it is missing)."""
 from __future__ import annotations
 
 import os
+
+# One OpenBLAS thread in the tests and every process they start (children inherit os.environ): on
+# 2 shared cores OpenBLAS's spinning worker threads fight the other processes, and an SVD of the
+# templates (1024 x 780) took 2.3-3.6 s instead of 0.54 s single-threaded (load 6). Set before
+# numpy is imported anywhere; an explicit OPENBLAS_NUM_THREADS still wins. Results do not depend
+# on it (the tests compare within tolerances; OpenBLAS splits output blocks, not sums, by thread).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import socket
 import subprocess
 import sys
