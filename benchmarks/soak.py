@@ -12,7 +12,8 @@ deleted as it goes (a 10-minute soak would otherwise fill the disk).
 
 Keys of the JSON object (the last line printed):
 
-* ``benchmark``: "soak"; ``quick``: true for ``--quick`` (60 s instead of 600 s).
+* ``benchmark``: "soak"; ``quick``: true for ``--quick`` (60 s instead of 600 s; an explicit
+  ``--duration-s`` wins: the smoke test runs 20 s).
 * ``duration_s``, ``warmup_s``: the run and the part of it before memory is taken as the baseline.
 * ``load``: ``streams``, ``rate_hz``, ``frames_per_s_offered`` (mocap + robot),
   ``recorder_msgs_per_s_offered`` (frames × (1 + classifiers)), ``rated_recorder_msgs_per_s``
@@ -145,16 +146,16 @@ def perform_steadily(session, stop: threading.Event, probe, out: dict) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--duration-s", type=float, default=600.0, help="length of the soak")
+    parser.add_argument("--duration-s", type=float, default=None, help="length of the soak (default 600 s, 60 with --quick)")
     parser.add_argument("--streams", type=int, default=26, help="mocap streams (26 at 120 Hz: twice the rated load)")
     parser.add_argument("--rate-hz", type=float, default=120.0, help="frames per second of each mocap stream")
     parser.add_argument("--quick", action="store_true", help="60 s (smoke test)")
     parser.add_argument("--generate", default=None, help=argparse.SUPPRESS)  # the generator process: its endpoint
     args = parser.parse_args()
     if args.generate:
-        generate(args.generate, args.streams, args.rate_hz, args.duration_s)
+        generate(args.generate, args.streams, args.rate_hz, float(args.duration_s))
         return 0
-    duration = 60.0 if args.quick else args.duration_s
+    duration = args.duration_s if args.duration_s is not None else 60.0 if args.quick else 600.0
     warmup = max(15.0, 0.2 * duration)
     out = Path(tempfile.mkdtemp(prefix="ares-soak-"))
     frames_per_s = args.streams * args.rate_hz + 100.0
@@ -190,11 +191,19 @@ def main() -> int:
         stop.set()
         performer.join(30)
         gen_out = json.loads(gen.communicate(timeout=60)[0].strip().splitlines()[-1])
-        settle = time.monotonic() + 60  # until the recorder has taken what its queues still hold
-        seen = -1
-        while time.monotonic() < settle and seen != probe.counter("recorder/recorder", "received"):
-            seen = probe.counter("recorder/recorder", "received")
+        # Until the recorder has taken what its queues still hold (at most 60 s): the robot, its
+        # results and the stats go on arriving, so "received" never stops growing; the backlog is
+        # gone once a 2 s poll adds no more than twice that live traffic. (Waiting for no growth
+        # at all always waited the whole 60 s.)
+        live_per_poll = 2.0 * (100.0 * (1 + len(PRIMITIVES)) + 50.0)
+        settle = time.monotonic() + 60
+        seen = probe.counter("recorder/recorder", "received")
+        while time.monotonic() < settle:
             time.sleep(2.0)
+            now_received = probe.counter("recorder/recorder", "received")
+            if now_received - seen <= 2 * live_per_poll:
+                break
+            seen = now_received
         robot_published = probe.counter("simulator/simulator", "published")  # seq runs 0 .. published - 1
         classifiers = {}
         results_published = 0

@@ -43,13 +43,20 @@ def test_every_benchmark_is_covered():
                                "prediction", "recognition", "recorder", "simulator", "soak"}
 
 
+# Shorter still than --quick where a benchmark's length is a flag: the smoke test checks that the
+# whole path runs and prints the documented keys, not the figures. The soak's --quick is 60 s of
+# twice the rated load plus a settle of its queues; 20 s (its 15 s warm-up, then the end window)
+# at 6 streams runs every part of it.
+SMOKE_ARGS = {"soak": ["--duration-s", "20", "--streams", "6"]}
+
+
 @pytest.mark.parametrize("name", BENCHMARKS)
 def test_quick_run_prints_the_documented_json(name):
     script = REPO / "benchmarks" / f"{name}.py"
     if name in ("mocap", "prediction"):
         mocap_path()  # a clear failure if the mocap folder is missing
-    proc = subprocess.run([sys.executable, str(script), "--quick"], cwd=REPO, capture_output=True, text=True,
-                          timeout=240)
+    proc = subprocess.run([sys.executable, str(script), "--quick", *SMOKE_ARGS.get(name, [])], cwd=REPO,
+                          capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     last = proc.stdout.strip().splitlines()[-1]
     result = json.loads(last, parse_constant=reject_constant)  # strict JSON: no NaN or Infinity
