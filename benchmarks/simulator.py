@@ -79,10 +79,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def posture_command(k: int) -> bytes:
-    """A controller-like command for four arm joints, moving smoothly with k."""
+def posture_command(k: int, stamp: float) -> bytes:
+    """A controller-like command for four arm joints, moving smoothly with k, stamped with the newest
+    frame heard (as the controller does: older than --max-command-age-s, the simulator rejects it)."""
     a = 0.5 * np.sin(2 * np.pi * 0.5 * k * 0.01)
-    return encode_joint_command(JointCommand(COMMAND_NAMES, np.array([0.6 + a, 0.8 + a, -0.6 - a, -0.8 - a]), seq=k))
+    return encode_joint_command(JointCommand(COMMAND_NAMES, np.array([0.6 + a, 0.8 + a, -0.6 - a, -0.8 - a]),
+                                             stamp=stamp, seq=k))
 
 
 class FrameLog:
@@ -103,6 +105,10 @@ class FrameLog:
         with self.lock:
             return len(self.frames)
 
+    def latest_stamp(self) -> float:
+        with self.lock:
+            return self.frames[-1][1] if self.frames else 0.0
+
     def close(self) -> None:
         self._sub.undeclare()
 
@@ -120,7 +126,7 @@ def fast_run(session, endpoint: str, sim_seconds: float, robot: str) -> dict:
     try:
         k = 0
         while proc.poll() is None:  # a new posture every 3 ms: about every 0.1 s of sim time at 30x
-            pub.put(posture_command(k))
+            pub.put(posture_command(k, log.latest_stamp()))
             k += 1
             time.sleep(0.003)
         code = proc.wait(20)
@@ -152,7 +158,7 @@ def realtime_run(session, endpoint: str, window_s: float) -> dict:
         t0 = time.monotonic()
         k = 0
         while time.monotonic() - t0 < window_s:  # a controller-like 100 Hz command stream
-            pub.put(posture_command(k))
+            pub.put(posture_command(k, log.latest_stamp()))
             k += 1
             time.sleep(max(0.0, t0 + k * 0.01 - time.monotonic()))
         with log.lock:

@@ -3,6 +3,13 @@ for any subset of DOFs, by name), steps physics at the model timestep, and publi
 ``robot/{robot}/joint_states`` (all 132 positions and velocities, stamp = sim time) at
 ``--rate-hz``. Bad commands are reported on ``robot/{robot}/errors`` and ignored.
 
+A command is stamped with the sim time of the frame it answers (the controller's tick). One stamped
+more than ``--max-command-age-s`` (0.5 s) of sim time before the newest published frame is stale —
+delayed on the way, or an old command replayed — and is rejected (``stale``, counted in
+``error.stale``; checked after the command's own checks); the robot keeps its last good targets. The bound is sim time, the robot's own
+clock: in ``--pace fast`` a controller that falls behind by that much has its late commands
+rejected too. 0 turns the check off.
+
 Sim time drives everything: in ``--pace realtime`` each frame's sim time is due at a wall time
 computed from one absolute start (no drift accumulation); ``--pace fast`` steps as fast as it can
 (blocking rather than dropping frames when the bus is congested). Sim time 0 starts once a
@@ -72,6 +79,9 @@ class SimConfig(ServiceConfig):
         "help": "step only when the controller's command for the last published frame has arrived (overrides pace)"})
     lockstep_timeout_s: float = field(default=2.0, metadata={
         "help": "in lockstep, step on anyway after waiting this long for a frame's command (counted)"})
+    max_command_age_s: float = field(default=0.5, metadata={
+        "help": "reject a joint command stamped more than this much sim time before the newest published "
+                "frame (stale: delayed or replayed); 0 = accept any age"})
     ros_key: str | None = field(default=None, metadata={
         "help": "also publish every frame as ROS 2 sensor_msgs/msg/JointState (CDR) on this key, e.g. "
                 "ares/joint_states, which zenoh-bridge-ros2dds offers as the ROS topic /ares/joint_states",
@@ -91,6 +101,8 @@ class SimConfig(ServiceConfig):
             raise ConfigError("wait_subscriber_s must be ≥ 0")
         if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0):
             raise ConfigError(f"lockstep_timeout_s must be > 0, got {self.lockstep_timeout_s}")
+        if not (math.isfinite(self.max_command_age_s) and self.max_command_age_s >= 0):
+            raise ConfigError(f"max_command_age_s must be ≥ 0 (0 = off), got {self.max_command_age_s}")
         if self.ros_key is not None:
             try:
                 if "*" in self.ros_key or "$" in self.ros_key:
@@ -126,6 +138,7 @@ class Simulator(Service):
         self._started_at = 0.0
         self._last_timeout_log = float("-inf")
         self._waited_s = 0.0
+        self._newest_stamp = float("-inf")  # sim time of the newest published frame (before any: every age passes)
 
     @property
     def errors_key(self) -> str:
@@ -170,7 +183,15 @@ class Simulator(Service):
             self.report_error("internal", f"{type(exc).__name__}: {exc}", self.command_key)
             return
         try:
-            self.physics.set_targets(self.physics.validate(cmd))
+            targets = self.physics.validate(cmd)  # a bad command is reported as such, whatever its age
+            age = self.command_age_s(float(cmd.stamp))
+            if age is not None:
+                self.report_error("stale", f"command seq {cmd.seq} stamped at sim time {float(cmd.stamp):.3f} s is "
+                                  f"{age:.3f} s older than the newest frame ({self._newest_stamp:.3f} s), over "
+                                  f"--max-command-age-s {self.cfg.max_command_age_s:g}: delayed or replayed",
+                                  self.command_key)
+                return
+            self.physics.set_targets(targets)
             with self._count_lock:
                 self.counters["commands"] += 1
         except CommandError as exc:
@@ -180,6 +201,13 @@ class Simulator(Service):
             self.report_error("internal", f"{type(exc).__name__}: {exc}", self.command_key)
         finally:  # after the targets are stashed; a rejected command still answers its tick (no stall)
             self.gate.arrived(float(cmd.stamp))
+
+    def command_age_s(self, stamp: float) -> float | None:
+        """How much sim time a command stamped ``stamp`` is behind the newest published frame, if
+        that is over the bound (stale); None if it may be applied."""
+        bound = self.cfg.max_command_age_s
+        age = self._newest_stamp - stamp
+        return age if bound > 0 and age > bound else None
 
     # --------------------------------------------------------------- main thread
     def step(self) -> float:
@@ -255,6 +283,7 @@ class Simulator(Service):
         state = JointState(self.physics.dof_names, positions, velocities if self.cfg.velocities else None,
                            stamp=self.physics.time, seq=self.frame, stream=self.cfg.robot)
         self._pub.put(encode_joint_state(state, names_inline=self.announce(ares.LAYOUT_ID)))
+        self._newest_stamp = float(state.stamp)  # after the put: a command can only answer a frame sent
         if self._ros_pub is not None:
             self._ros_pub.put(self._ros.encode(state.stamp, state.names, state.positions, state.velocities))
         self.counters["published"] += 1

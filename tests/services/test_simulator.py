@@ -25,8 +25,8 @@ from shared.messages import ErrorReport
 from tests.conftest import wait_for
 
 
-def command(**targets: float) -> JointCommand:
-    return JointCommand(tuple(targets), np.array(list(targets.values()), dtype=float))
+def command(stamp: float = 0.0, **targets: float) -> JointCommand:
+    return JointCommand(tuple(targets), np.array(list(targets.values()), dtype=float), stamp=stamp)
 
 
 # ------------------------------------------------------------------------------ in-process
@@ -169,6 +169,63 @@ def test_config_is_checked():
         SimConfig(lockstep=True, lockstep_timeout_s=0.0)
     with pytest.raises(ConfigError, match="ros_key"):
         SimConfig(ros_key="ares/*")
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="max_command_age_s"):
+            SimConfig(max_command_age_s=bad)
+
+
+def test_stale_and_replayed_commands_are_rejected_counted_and_the_targets_kept(bus, router):
+    """A command stamped more than --max-command-age-s (default 0.5 s) of sim time before the newest
+    frame — delayed on the way, or a good command replayed later — is rejected as ``stale``, reported
+    and counted; the robot keeps its last good targets and fresh commands still apply. In-process
+    real-time simulator, real MuJoCo, over a real Zenoh router."""
+    states, errors = [], []
+    bus.declare_subscriber(keys.joint_states("agebot"), lambda s: states.append(decode_joint_state(s.payload.to_bytes())))
+    bus.declare_subscriber("robot/agebot/errors", lambda s: errors.append(decode_message(ErrorReport, s.payload.to_bytes())))
+    pub = bus.declare_publisher(keys.joint_commands("agebot"))
+    cfg = SimConfig(connect=[router], robot="agebot", instance="age1", stats_period_s=0.0)
+    assert cfg.max_command_age_s == 0.5
+    sim = Simulator(cfg)
+    thread = threading.Thread(target=sim.run)
+    thread.start()
+    elbow = ares.DOF_NAMES.index("r_elbow_z")
+    try:
+        assert wait_for(lambda: states and states[-1].stamp >= 1.2, timeout=30)
+        good = encode_joint_command(JointCommand(("r_elbow_z",), np.array([1.0]), stamp=states[-1].stamp, seq=1))
+        pub.put(good)
+        assert wait_for(lambda: sim.counters["commands"] == 1, timeout=5)
+        assert sim.physics.targets()[elbow] == 1.0
+        # delayed: it answers a frame 1 s before the newest one
+        newest = states[-1].stamp
+        pub.put(encode_joint_command(JointCommand(("r_elbow_z",), np.array([0.2]), stamp=newest - 1.0, seq=2)))
+        assert wait_for(lambda: sim.counters["error.stale"] == 1, timeout=5)
+        # replayed: the good command again, once more than the bound of sim time has passed
+        assert wait_for(lambda: states[-1].stamp > newest + 0.8, timeout=10)
+        pub.put(good)
+        assert wait_for(lambda: sim.counters["error.stale"] == 2, timeout=5)
+        assert sim.counters["commands"] == 1 and sim.physics.targets()[elbow] == 1.0  # last good targets kept
+        assert wait_for(lambda: any(e.code == "stale" for e in errors), timeout=5)
+        report = next(e for e in errors if e.code == "stale")
+        assert report.service == "simulator" and report.key == "robot/agebot/joint_commands"
+        assert "older than the newest frame" in report.detail and "--max-command-age-s 0.5" in report.detail
+        assert wait_for(lambda: abs(states[-1].positions[elbow] - 1.0) < 0.02, timeout=5)  # held at 1.0
+        # a fresh command still applies
+        pub.put(encode_joint_command(JointCommand(("r_elbow_z",), np.array([0.6]), stamp=states[-1].stamp, seq=3)))
+        assert wait_for(lambda: sim.counters["commands"] == 2, timeout=5)
+        assert sim.physics.targets()[elbow] == 0.6 and sim.counters["error.stale"] == 2
+    finally:
+        sim.stop()
+        thread.join(30)
+    assert not thread.is_alive()
+
+
+def test_the_command_age_bound_is_configurable_and_0_turns_it_off():
+    strict, off = Simulator(SimConfig(max_command_age_s=0.05)), Simulator(SimConfig(max_command_age_s=0.0))
+    assert strict.command_age_s(0.0) is None and off.command_age_s(0.0) is None  # before any frame: every age
+    strict._newest_stamp = off._newest_stamp = 10.0  # as after publishing the frame of sim time 10 s
+    assert strict.command_age_s(9.96) is None and strict.command_age_s(10.0) is None
+    assert strict.command_age_s(9.9) == pytest.approx(0.1)
+    assert off.command_age_s(0.0) is None  # 0: any age is accepted
 
 
 def test_fast_mode_runs_a_fixed_sim_duration(bus, router):
@@ -246,7 +303,7 @@ def test_simulator_process_commands_errors_and_sigterm(bus, router, spawn):
     idx = [ares.DOF_NAMES.index(n) for n in targets]
     goal = np.array(list(targets.values()))
     sent = time.monotonic()
-    pub.put(encode_joint_command(command(**targets)))
+    pub.put(encode_joint_command(command(states[-1][1].stamp, **targets)))  # answers the newest frame, as a controller
 
     def moved_at() -> float | None:
         with lock:
