@@ -84,6 +84,10 @@ class BusConfig:
     credentials: str | None = field(default=None, metadata=_help(
         "file holding this program's Zenoh credentials, one line user:password (or set ARES_USER and "
         "ARES_PASSWORD); never pass a password as a flag (docs/security.md)", metavar="FILE"))
+    credentials_dir: str | None = field(default=None, metadata=_help(
+        "a deployment's credentials (`ares credentials DIR`): join with DIR/<this program's role>.cred "
+        "(sim: simulator, classify: classifier, perform: operator, watch: observer, ...) unless --credentials "
+        "is given", metavar="DIR"))
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -139,6 +143,7 @@ def load_config(cls: type[C], argv: Sequence[str] | None = None, *, prog: str | 
             values.update(_from_toml(cls, Path(args.config)))
         values.update(_from_env(cls, os.environ if env is None else env))
         values.update(given)
+        _credentials_of_role(cls, values, prog)
         cfg = cls(**values)
     except ConfigError as exc:
         parser.error(str(exc))
@@ -148,6 +153,18 @@ def load_config(cls: type[C], argv: Sequence[str] | None = None, *, prog: str | 
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         sys.exit(0)
     return cfg
+
+
+def _credentials_of_role(cls: type, values: dict[str, Any], prog: str | None) -> None:
+    """``--credentials-dir DIR``: ``credentials`` becomes DIR/<role>.cred of this program's role
+    (shared.credentials.PROGRAM_ROLES), unless a credentials file is named. Programs with a role only:
+    ``ares up`` has its own --credentials-dir, for its children."""
+    from shared.credentials import PROGRAM_ROLES, role_credentials
+
+    if not issubclass(cls, BusConfig) or prog not in PROGRAM_ROLES:
+        return
+    if values.get("credentials_dir") and not values.get("credentials"):
+        values["credentials"] = str(role_credentials(values["credentials_dir"], prog))
 
 
 def version() -> str:

@@ -42,6 +42,12 @@ ROLES: dict[str, str] = {
     "observer": "read only (ares watch, dashboards)",
 }
 #: Every role may also declare its liveliness token and publish stats and errors under service/<role>/**.
+#: The role each program joins as with ``--credentials-dir DIR`` (``DIR/<role>.cred``), by its command.
+PROGRAM_ROLES: dict[str, str] = {
+    "ares sim": "simulator", "ares controller": "controller", "ares classify": "classifier",
+    "ares record": "recorder", "ares replay": "replayer", "ares predict": "predictor", "ares imitate": "imitator",
+    "ares perform": "operator", "ares watch": "observer", "ares status": "observer",
+}
 DICTIONARY = "users.txt"  # the router's dictionary file: one user:password per line
 ENV_USER, ENV_PASSWORD = "ARES_USER", "ARES_PASSWORD"
 _USER = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
@@ -119,9 +125,20 @@ def _write_private(path: Path, text: str) -> None:
     os.chmod(path, 0o600)
 
 
-def make_credentials(directory: Path, roles: Iterable[str] = ROLES, *, overwrite: bool = False) -> dict[str, Path]:
+def role_credentials(directory: str | Path, program: str) -> Path:
+    """``directory/<role>.cred`` of the role ``program`` (e.g. "ares sim") joins as (:data:`PROGRAM_ROLES`)."""
+    role = PROGRAM_ROLES.get(program)
+    if role is None:
+        raise CredentialsError(f"{program} has no role in the access-control list: give --credentials FILE")
+    return Path(directory) / f"{role}.cred"
+
+
+def make_credentials(directory: Path, roles: Iterable[str] = ROLES, *, overwrite: bool = False,
+                     keep: bool = False) -> dict[str, Path]:
     """A fresh random password per role: ``<role>.cred`` for each program and the router's
-    ``users.txt``, all mode 600 in ``directory`` (made 700). Returns {role or 'dictionary': path}."""
+    ``users.txt``, all mode 600 in ``directory`` (made 700). Returns {role or 'dictionary': path}.
+    ``keep``: a complete set already there (every role in the dictionary and its file matching it)
+    is left as it is, so a deployment's start-up step can run on every start."""
     roles = list(roles)
     unknown = [r for r in roles if not _USER.match(r)]
     if unknown or not roles:
@@ -129,6 +146,14 @@ def make_credentials(directory: Path, roles: Iterable[str] = ROLES, *, overwrite
     directory.mkdir(parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
     dictionary = directory / DICTIONARY
+    if dictionary.exists() and keep and not overwrite:
+        users = read_dictionary(dictionary)
+        for role in roles:
+            path = directory / f"{role}.cred"
+            if role not in users or not path.exists() or read_credentials(path) != (role, users[role]):
+                raise CredentialsError(f"{directory}: an incomplete set ({path.name} missing or not the one in "
+                                       f"{DICTIONARY}): pass --overwrite to replace every password")
+        return {**{role: directory / f"{role}.cred" for role in roles}, "dictionary": dictionary}
     if dictionary.exists() and not overwrite:
         raise CredentialsError(f"{dictionary} exists: pass --overwrite to replace every password in {directory}")
     passwords = {role: secrets.token_urlsafe(24) for role in roles}  # 192 random bits, no ':' or line breaks

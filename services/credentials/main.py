@@ -29,6 +29,7 @@ class CredentialsConfig:
     examples:
       ares credentials deploy/secrets
       ares credentials deploy/secrets --roles simulator controller operator --overwrite
+      ares credentials /run/secrets/ares --keep      # compose.yaml's credentials step
     """
 
     directory: str = field(default="", metadata={"help": "where to write them (e.g. deploy/secrets, git-ignored)",
@@ -36,6 +37,8 @@ class CredentialsConfig:
     roles: list[str] = field(default_factory=lambda: list(ROLES), metadata={
         "help": f"roles to make a user for (default all: {', '.join(ROLES)})"})
     overwrite: bool = field(default=False, metadata={"help": "replace the passwords of an existing directory"})
+    keep: bool = field(default=False, metadata={
+        "help": "leave a complete existing set as it is (exit 0): a start-up step that runs every time, as in compose.yaml"})
 
     def __post_init__(self) -> None:
         if not self.directory:
@@ -48,7 +51,7 @@ class CredentialsConfig:
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(CredentialsConfig, argv, prog="ares credentials")
     try:
-        files = make_credentials(Path(cfg.directory), cfg.roles, overwrite=cfg.overwrite)
+        files = make_credentials(Path(cfg.directory), cfg.roles, overwrite=cfg.overwrite, keep=cfg.keep)
     except (CredentialsError, OSError) as exc:
         print(f"ares credentials: {exc}", file=sys.stderr)
         return 2
