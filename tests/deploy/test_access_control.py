@@ -80,7 +80,9 @@ def test_only_the_right_users_perform_or_command_the_robot(tmp_path, spawn):
         return ["--mode", "client", "--connect", endpoint, "--credentials", str(files[role])]
 
     sim = spawn("-m", "services.simulator", *as_client("simulator"), "--instance", "s1")
-    ctl = spawn("-m", "services.controller", *as_client("controller"), "--instance", "c1")
+    # the controller finds its file by its role in the set's folder (ARES_CREDENTIALS_DIR, as in compose.yaml)
+    ctl = spawn("-m", "services.controller", "--mode", "client", "--connect", endpoint, "--instance", "c1",
+                env={"ARES_CREDENTIALS_DIR": str(tmp_path / "secrets")})
     operator = None
     deadline = time.monotonic() + 30
     while operator is None:  # the router process may still be starting
@@ -125,8 +127,18 @@ def test_only_the_right_users_perform_or_command_the_robot(tmp_path, spawn):
     with operator.lock:
         started = [e.id for e in operator.events if e.kind == "started"]
     assert started == ["op-1"]  # nothing the observer sent was ever started
+
+    # replicas of a classifier (classify --group) find each other by liveliness tokens under group/**:
+    # the classifier user may declare them, the observer may not
+    as_classifier = Probe(endpoint, files["classifier"])
+    replica = as_classifier.session.liveliness().declare_token("group/jab/replica-1")
+    forged_replica = observer.session.liveliness().declare_token("group/jab/forged")
+    assert wait_for(lambda: "group/jab/replica-1" in operator.tokens("group/jab/*"), 10)
+    assert "group/jab/forged" not in operator.tokens("group/jab/*")
+    replica.undeclare()
+    forged_replica.undeclare()
     assert sim.alive() and ctl.alive() and router.alive()
-    for probe in (operator, observer, as_controller):
+    for probe in (operator, observer, as_controller, as_classifier):
         probe.session.close()
     assert ctl.terminate() == 0 and sim.terminate() == 0 and router.terminate() == 0
 
