@@ -12,7 +12,11 @@
 #   ARES_ROUTER_BIND    host address the router's port is published on (127.0.0.1: this host only)
 #   ARES_ROUTER_PORT    host port of the router (7447)
 #   ARES_ROUTER         where the services connect (tcp/zenoh:7447; another host's router: docs/deploy.md)
-#   ARES_ROUTER_CONFIG  the router's Zenoh config (deploy/zenoh-router.minimal.json5)
+#   ARES_ROUTER_CONFIG  the router's Zenoh config (deploy/zenoh-router.json5: every program authenticates, an
+#                       access-control list lets each do only its job; docs/security.md)
+#   ARES_SECRETS        host folder of the deployment's passwords (./deploy/secrets, git-ignored): made by the
+#                       `credentials` step on the first `up` (ares credentials --keep), kept after; copy it to
+#                       the other machines of a deployment spread over several (docs/deploy.md)
 #   ARES_RECORDINGS     host folder the recorder writes into (./recordings)
 #   ARES_MOCAP_DIR      host folder of the mocap databases, for the replay profile (../shared/mocap)
 #   ARES_REPLAY_FILE    the file to replay, inside that folder
@@ -21,6 +25,8 @@
 # entry point whose flags and environment parse, every mounted file exists and parses.
 
 name: ares
+
+x-secrets: &secrets ${ARES_SECRETS:-./deploy/secrets}:/run/secrets/ares:ro
 
 x-service: &service
   image: ares-primitives:0.1.0
@@ -33,15 +39,34 @@ x-service: &service
     ARES_MODE: client         # everything through the router: the containers' peers cannot reach each other's loopback
     ARES_CONNECT: ${ARES_ROUTER:-tcp/zenoh:7447}
     ARES_LOG_LEVEL: ${ARES_LOG_LEVEL:-INFO}
+    ARES_CREDENTIALS_DIR: /run/secrets/ares   # each program joins as its role: sim as simulator, classify as classifier …
+  volumes:
+    - *secrets
 
 services:
+  # A random password per role (ares credentials), made once into ARES_SECRETS and kept on every
+  # later start (--keep), before the router reads its users and the services their .cred files.
+  credentials:
+    image: ares-primitives:0.1.0
+    build: .
+    restart: "no"
+    command: ["credentials", "/run/secrets/ares", "--keep"]
+    volumes:
+      - ${ARES_SECRETS:-./deploy/secrets}:/run/secrets/ares
+
   zenoh:
     image: eclipse/zenoh:1.10.2   # the same Zenoh version as the eclipse-zenoh pin in constraints.txt
     init: true
     restart: unless-stopped
-    command: ["-c", "/etc/zenoh/zenoh-router.json5"]
+    # zenohd has no --users: its dictionary file is set with --cfg (a JSON5 value)
+    command: ["-c", "/etc/zenoh/zenoh-router.json5",
+              "--cfg=transport/auth/usrpwd/dictionary_file:\"/run/secrets/ares/users.txt\""]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
     volumes:
-      - ${ARES_ROUTER_CONFIG:-./deploy/zenoh-router.minimal.json5}:/etc/zenoh/zenoh-router.json5:ro
+      - ${ARES_ROUTER_CONFIG:-./deploy/zenoh-router.json5}:/etc/zenoh/zenoh-router.json5:ro
+      - *secrets
     ports:
       - "${ARES_ROUTER_BIND:-127.0.0.1}:${ARES_ROUTER_PORT:-7447}:7447"
 
@@ -65,6 +90,7 @@ services:
     command: ["record", "--mcap", "recordings/ares-{time}.mcap", "--rotate-seconds", "3600"]
     volumes:
       - ${ARES_RECORDINGS:-./recordings}:/app/recordings
+      - *secrets
 
   replayer:
     <<: *service
@@ -73,6 +99,7 @@ services:
     command: ["replay", "/mocap/${ARES_REPLAY_FILE:-bandai-namco-1/dataset-1_punch_normal_002.bvh}", "--stream", "human"]
     volumes:
       - ${ARES_MOCAP_DIR:-../shared/mocap}:/mocap:ro
+      - *secrets
 
   # One-off commands against the running system: docker compose run --rm ares <command> [options]
   ares:

@@ -1,7 +1,9 @@
 """compose.yaml and the Dockerfile, checked without a container engine (there is none here or on
 CI): every command is an `ares` entry point whose flags and environment parse (each command's own
 --print-config), every service is a client of the router, every mounted file exists and parses,
-and the image installs the pinned dependencies and warms the caches with real commands."""
+the router runs the access-controlled config with the users the credentials step makes (run here
+for real), every service joins as its role, and the image installs the pinned dependencies and
+warms the caches with real commands."""
 
 from __future__ import annotations
 
@@ -17,11 +19,17 @@ import yaml
 import zenoh
 
 from services.cli import COMMANDS, main
+from shared.credentials import DICTIONARY, ROLES, make_credentials, read_credentials, read_dictionary
 from tests.conftest import REPO
 
 COMPOSE = REPO / "compose.yaml"
 DOCKERFILE = REPO / "Dockerfile"
 ROUTER = "zenoh"
+CREDENTIALS = "credentials"  # the one-off step that makes the passwords before the router starts
+SECRETS = "/run/secrets/ares"  # where the router and every service see them
+# the role each service's command joins as (deploy/zenoh-router.json5's subjects)
+ROLE_OF = {"sim": "simulator", "controller": "controller", "classify": "classifier", "record": "recorder",
+           "replay": "replayer", "watch": "observer", "perform": "operator"}
 _VARIABLE = re.compile(r"\$\$|\$\{(\w+)(?:(:?[-?])([^}]*))?\}|\$(\w+)")
 
 
@@ -55,7 +63,22 @@ def compose() -> dict:
 
 
 def project_services(compose: dict) -> dict[str, dict]:
-    return {name: s for name, s in compose["services"].items() if "build" in s}
+    """The services of the project image, without the credentials step."""
+    return {name: s for name, s in compose["services"].items() if "build" in s and name != CREDENTIALS}
+
+
+@pytest.fixture(scope="module")
+def secrets(tmp_path_factory) -> Path:
+    """A set as the credentials step makes it, here, for the services' --print-config to read."""
+    folder = tmp_path_factory.mktemp("secrets")
+    make_credentials(folder)
+    return folder
+
+
+def local(env: dict[str, str], secrets: Path) -> dict[str, str]:
+    """A service's environment with its credentials folder (the container's SECRETS) made local."""
+    assert env.get("ARES_CREDENTIALS_DIR") == SECRETS, env
+    return {**env, "ARES_CREDENTIALS_DIR": str(secrets)}
 
 
 def environment(service: dict) -> dict[str, str]:
@@ -63,6 +86,17 @@ def environment(service: dict) -> dict[str, str]:
     if isinstance(env, list):
         env = dict(item.split("=", 1) for item in env)
     return {k: str(v) for k, v in env.items()}
+
+
+def source_of(spec: str) -> str:
+    return spec.split(":")[0]
+
+
+def secrets_folder(compose: dict) -> Path:
+    """The host folder the credentials step writes the passwords into."""
+    (folder, target), = volumes(compose["services"][CREDENTIALS])
+    assert target == SECRETS
+    return folder
 
 
 def volumes(service: dict) -> list[tuple[Path, str]]:
@@ -87,14 +121,17 @@ def resolved_config(capsys, monkeypatch, command: list[str], env: dict[str, str]
     return json.loads(captured.out)
 
 
-def test_every_service_runs_a_real_command_as_a_client_of_the_router(compose, capsys, monkeypatch):
+def test_every_service_runs_a_real_command_as_a_client_of_the_router(compose, capsys, monkeypatch, secrets):
     services = project_services(compose)
     assert {"simulator", "controller", "recorder", "replayer"} <= set(services)
     for name, service in services.items():
         command = service["command"]
         assert command[0] in COMMANDS, f"{name}: {command[0]!r} is not an ares command"
-        cfg = resolved_config(capsys, monkeypatch, command, environment(service))
+        cfg = resolved_config(capsys, monkeypatch, command, local(environment(service), secrets))
         assert cfg["mode"] == "client" and cfg["connect"] == [f"tcp/{ROUTER}:7447"], (name, cfg)
+        assert cfg["credentials"] == str(secrets / f"{ROLE_OF[command[0]]}.cred"), (name, cfg)  # joins as its role
+        assert f"{secrets_folder(compose)}:{SECRETS}:ro" in [
+            spec.replace(source_of(spec), str(secrets_folder(compose)), 1) for spec in service["volumes"]], name
         assert service["depends_on"] == [ROUTER]
         expected = "unless-stopped" if not service.get("profiles") else {"replay": "on-failure", "tools": "no"}[
             service["profiles"][0]]
@@ -102,10 +139,13 @@ def test_every_service_runs_a_real_command_as_a_client_of_the_router(compose, ca
         assert service["image"] == f"ares-primitives:{version('ares-primitives')}"
     classifiers = [s for s in services.values() if s["command"][0] == "classify"]
     assert len(classifiers) == 1  # one process hosts every primitive (docs/classifier-service.md)
-    cfg = resolved_config(capsys, monkeypatch, classifiers[0]["command"], environment(classifiers[0]))
+    cfg = resolved_config(capsys, monkeypatch, classifiers[0]["command"], local(environment(classifiers[0]), secrets))
     assert cfg["all"] and cfg["primitive"] == []  # every primitive in models/primitives, none left out
     # scalable: replicas (docker compose up --scale) share the streams; unique per container: host-pid
     assert cfg["group"] == "classifiers" and cfg["instance"] is None
+    # `docker compose run --rm ares perform jab …` asks as the operator
+    cfg = resolved_config(capsys, monkeypatch, ["perform", "jab"], local(environment(services["ares"]), secrets))
+    assert cfg["credentials"] == str(secrets / "operator.cred")
 
 
 def test_the_router_is_the_official_image_with_its_config_mounted_and_bound_to_loopback(compose):
@@ -113,8 +153,8 @@ def test_the_router_is_the_official_image_with_its_config_mounted_and_bound_to_l
     image, tag = router["image"].split(":")
     assert image == "eclipse/zenoh" and tag == version("eclipse-zenoh")  # the same Zenoh as the services
     assert router["restart"] == "unless-stopped"
-    (config, target), = volumes(router)
-    assert router["command"] == ["-c", target]
+    (config, target), secrets = volumes(router)
+    assert router["command"][:2] == ["-c", target]
     conf = zenoh.Config.from_file(str(config))  # exists and parses as a Zenoh config
     assert json.loads(conf.get_json("mode")) == "router"
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
@@ -127,17 +167,52 @@ def test_the_router_is_the_official_image_with_its_config_mounted_and_bound_to_l
     assert bound["services"][ROUTER]["ports"] == ["0.0.0.0:7447:7447"]
 
 
-def test_mounted_paths_exist_and_the_recorder_writes_into_its_volume(compose, capsys, monkeypatch):
+def test_the_router_authenticates_every_program_with_the_users_the_credentials_step_makes(compose, tmp_path, capsys):
+    """Secure by default: the router runs deploy/zenoh-router.json5 (passwords, access control,
+    default deny) with the dictionary the credentials step writes before it starts; the step, run
+    here for real, makes a password per role the first time and keeps the set on every later start."""
+    router, step = compose["services"][ROUTER], compose["services"][CREDENTIALS]
+    (config, _), (secrets, target) = volumes(router)
+    assert config == REPO / "deploy" / "zenoh-router.json5" and (secrets, target) == (secrets_folder(compose), SECRETS)
+    assert router["volumes"][1].endswith(":ro")  # the router only reads the passwords
+    conf = zenoh.Config.from_file(str(config))
+    for flag in router["command"][2:]:  # zenohd's --cfg=KEY:VALUE, VALUE in JSON5, applied as zenohd does
+        key, value = flag.removeprefix("--cfg=").split(":", 1)
+        conf.insert_json5(key, value)
+    access = json.loads(conf.get_json("access_control"))
+    assert access["enabled"] is True and access["default_permission"] == "deny"
+    assert {s["id"] for s in access["subjects"]} == set(ROLES) >= set(ROLE_OF.values())
+    dictionary = json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file"))
+    assert dictionary == f"{SECRETS}/{DICTIONARY}"
+    assert router["depends_on"] == {CREDENTIALS: {"condition": "service_completed_successfully"}}
+    assert step["restart"] == "no" and "depends_on" not in step and step["image"] == compose["services"]["simulator"]["image"]
+    command = step["command"]
+    assert command[0] == "credentials" and command[1] == SECRETS and "--keep" in command
+    # the step, for real, into a local folder: a complete set, then the same set again
+    local_secrets = tmp_path / "secrets"
+    assert main([command[0], str(local_secrets), *command[2:]]) == 0
+    first = read_dictionary(local_secrets / DICTIONARY)
+    assert set(first) == set(ROLES) and all(read_credentials(local_secrets / f"{r}.cred") == (r, first[r]) for r in ROLES)
+    assert main([command[0], str(local_secrets), *command[2:]]) == 0  # a second `docker compose up`
+    assert read_dictionary(local_secrets / DICTIONARY) == first
+    (local_secrets / "observer.cred").unlink()  # a broken set is an error, not silently half-replaced
+    assert main([command[0], str(local_secrets), *command[2:]]) == 2
+    assert "incomplete" in capsys.readouterr().err
+
+
+def test_mounted_paths_exist_and_the_recorder_writes_into_its_volume(compose, capsys, monkeypatch, secrets):
     services = project_services(compose)
     for name, service in services.items():
         for source, target in volumes(service):
+            if source == secrets_folder(compose):
+                continue  # made by the credentials step (compose creates a missing bind folder)
             assert source.exists(), f"{name}: {source} (mounted at {target}) does not exist"
     recorder = services["recorder"]
-    cfg = resolved_config(capsys, monkeypatch, recorder["command"], environment(recorder))
+    cfg = resolved_config(capsys, monkeypatch, recorder["command"], local(environment(recorder), secrets))
     mcap_dir = (Path("/app") / cfg["mcap"]).parent  # the image's WORKDIR is /app
     assert any(str(mcap_dir) == target for _, target in volumes(recorder)), (cfg["mcap"], volumes(recorder))
     replayer = services["replayer"]
-    (mocap, target), = volumes(replayer)
+    (mocap, target), _ = volumes(replayer)
     played = replayer["command"][1]
     assert played.startswith(target + "/") and (mocap / played[len(target) + 1:]).is_file(), played
 
