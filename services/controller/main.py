@@ -43,7 +43,9 @@ from shared.messages import END_KINDS, ControllerEvent, PerformReply, PerformReq
 from shared.primitive import PRIMITIVES_DIR, Primitive, PrimitiveFileError
 from shared.service import Service
 
-DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
+# The five of §IV and the robot's punch (models/primitives/punch.json, derived from the human-fitted
+# one): the imitator answers a human's punch with it (docs/prediction.md).
+DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut", "punch"]
 #: Events after which the journal is rewritten (what is in flight changed).
 JOURNALED = ("accepted", "started", *END_KINDS)
 

@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from services.controller.main import DEFAULT_PRIMITIVES
 from shared import ares, keys
 from shared.bus import client_config, open_router, open_session
 from shared.codec import CodecError, JointState, decode_joint_state, decode_message, encode_joint_state, encode_message
@@ -119,8 +120,10 @@ def test_jab_at_a_target_ends_with_the_fist_within_3cm(stack, robot):
 
 
 def test_every_primitive_runs_in_turn_for_its_duration(stack):
-    """Five requests at once: each waits until the previous one ended and the guard is regained."""
-    durations = {"hook": 0.5, "uppercut": 0.6, "elbow": 0.45, "shield": 0.3, "jab": 0.35}
+    """A request for every default primitive at once (the five of §IV and the robot's punch): each
+    waits until the previous one ended and the guard is regained."""
+    durations = {"hook": 0.5, "uppercut": 0.6, "elbow": 0.45, "shield": 0.3, "jab": 0.35, "punch": 0.25}
+    assert sorted(durations) == sorted(DEFAULT_PRIMITIVES)
     for name, d in durations.items():
         reply = stack.perform(primitive=name, duration_s=d, id=f"all-{name}")
         assert reply.accepted and reply.duration_s == d, reply
