@@ -53,6 +53,7 @@ DEFAULT_PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
 ROBOT = "ares"
 STALL_TIMEOUT_S = 60.0  # no new frame for this long (wall): the run is stuck
 LOCKSTEP_TIMEOUT_S = 10.0  # a tick whose command takes this long is a failure, not a slow machine
+SIMULATOR_START_S = 120.0  # the simulator waits this long for the controller, the queued plan as long for it
 #: Everything whose change changes the data (for the cache key): the models and this code.
 SOURCES = ["shared/control", "shared/physics.py", "shared/pacing.py", "shared/robot.py", "shared/primitive.py",
            "shared/interpolation.py", "shared/rbf.py", "shared/codec.py", "services/simulator", "services/controller",
@@ -182,8 +183,14 @@ def generate(spec: AresSpec, *, progress: Progress = SILENT, log_dir: Path | Non
     recorder = _Recorder(stack.session, ROBOT)
     wall0 = time.monotonic()
     try:
+        # The plan is queued before the simulator starts, and in lockstep a tick may take up to
+        # LOCKSTEP_TIMEOUT_S: the controller's defaults (requests expire 3 s before a first tick,
+        # a movement aborts after 0.5 s without one) are for a live robot, and on a loaded machine
+        # the simulator's start alone took longer, so every request expired and the run waited
+        # for a movement that would never come.
         stack.start("controller", "--robot", ROBOT, "--max-queue", str(len(requests) + 1), "--log-level", "WARNING",
-                    "--stats-period-s", "0", instance="eval-controller")
+                    "--stats-period-s", "0", "--max-wait-s", f"{SIMULATOR_START_S:g}",
+                    "--tick-timeout-s", f"{LOCKSTEP_TIMEOUT_S:g}", instance="eval-controller")
         stack.wait_ready(timeout=180)
         with progress.task("ares: queueing the plan", total=len(requests)) as advance:
             for req in requests:
@@ -193,7 +200,7 @@ def generate(spec: AresSpec, *, progress: Progress = SILENT, log_dir: Path | Non
                                           f"{'no reply' if reply is None else reply.reason}")
                 advance()
         sim = stack.start("simulator", "--robot", ROBOT, "--lockstep", "--rate-hz", f"{spec.rate_hz:g}",
-                          "--lockstep-timeout-s", f"{LOCKSTEP_TIMEOUT_S:g}", "--wait-subscriber-s", "120",
+                          "--lockstep-timeout-s", f"{LOCKSTEP_TIMEOUT_S:g}", "--wait-subscriber-s", f"{SIMULATOR_START_S:g}",
                           "--stats-period-s", "1", "--log-level", "WARNING", instance="eval-sim")
         end_time = _run_until_done(stack, recorder, requests, spec, progress)
         sim.proc.terminate()
@@ -225,7 +232,7 @@ def _run_until_done(stack: Stack, rec: _Recorder, requests: list[PerformRequest]
                     raise GenerationError(f"{m.name} exited with {m.proc.returncode} during the run; see {m.log_path}")
             with rec.lock:
                 finished = [e for e in rec.events if e.kind == "finished"]
-                failed = [e for e in rec.events if e.kind in ("rejected", "preempted")]
+                failed = [e for e in rec.events if e.kind in ("rejected", "preempted", "aborted", "expired")]
                 if failed:
                     raise GenerationError(f"controller {failed[0].kind} {failed[0].id}: {failed[0].detail}")
                 if end_time is None:
