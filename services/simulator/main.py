@@ -3,12 +3,14 @@ for any subset of DOFs, by name), steps physics at the model timestep, and publi
 ``robot/{robot}/joint_states`` (all 132 positions and velocities, stamp = sim time) at
 ``--rate-hz``. Bad commands are reported on ``robot/{robot}/errors`` and ignored.
 
-A command is stamped with the sim time of the frame it answers (the controller's tick). One stamped
-more than ``--max-command-age-s`` (0.5 s) of sim time before the newest published frame is stale —
-delayed on the way, or an old command replayed — and is rejected (``stale``, counted in
-``error.stale``; checked after the command's own checks); the robot keeps its last good targets. The bound is sim time, the robot's own
-clock: in ``--pace fast`` a controller that falls behind by that much has its late commands
-rejected too. 0 turns the check off.
+A command is stamped with the sim time of the frame it answers (the controller's tick). It is
+stale — delayed on the way, or an old command replayed — when that frame is more than
+``--max-command-age-s`` (0.5 s) old both in sim time (behind the newest published frame) and in
+wall time (published that long ago): rejected (``stale``, counted in ``error.stale``; checked
+after the command's own checks), the robot keeps its last good targets. Both, so that neither a
+lockstep frame that waits long for its command (sim time stands still: the run stays
+deterministic) nor ``--pace fast`` (sim time races ahead of any controller) makes timely commands
+stale. 0 turns the check off.
 
 Sim time drives everything: in ``--pace realtime`` each frame's sim time is due at a wall time
 computed from one absolute start (no drift accumulation); ``--pace fast`` steps as fast as it can
@@ -31,6 +33,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -47,6 +50,7 @@ from shared.physics import CommandError, Physics
 
 LOCKSTEP_POLL_S = 0.05  # longest single wait for a command, so SIGTERM is noticed quickly
 FRAME0_REPEAT_S = 0.2  # in lockstep, frame 0 is published again this often until its command comes
+MAX_RECENT_FRAMES = 100_000  # publish times kept for the command-age check (fast mode: ~10 s of frames)
 
 
 @dataclass
@@ -139,6 +143,8 @@ class Simulator(Service):
         self._last_timeout_log = float("-inf")
         self._waited_s = 0.0
         self._newest_stamp = float("-inf")  # sim time of the newest published frame (before any: every age passes)
+        self._recent: deque[tuple[float, float]] = deque()  # (wall, stamp) of frames published within the bound
+        self._expired_stamp = float("-inf")  # newest stamp published more than the bound ago (wall time)
 
     @property
     def errors_key(self) -> str:
@@ -204,10 +210,21 @@ class Simulator(Service):
 
     def command_age_s(self, stamp: float) -> float | None:
         """How much sim time a command stamped ``stamp`` is behind the newest published frame, if
-        that is over the bound (stale); None if it may be applied."""
+        it is stale (over the bound in sim time, and its frame published over the bound ago in wall
+        time); None if it may be applied."""
         bound = self.cfg.max_command_age_s
         age = self._newest_stamp - stamp
-        return age if bound > 0 and age > bound else None
+        return age if bound > 0 and age > bound and stamp <= self._expired_stamp + 1e-9 else None
+
+    def note_published(self, stamp: float, wall: float) -> None:
+        """Keep the (wall, stamp) of the frames published within the bound (physics thread only)."""
+        self._newest_stamp = stamp
+        if self.cfg.max_command_age_s <= 0:
+            return
+        recent = self._recent
+        recent.append((wall, stamp))
+        while recent and (recent[0][0] < wall - self.cfg.max_command_age_s or len(recent) > MAX_RECENT_FRAMES):
+            self._expired_stamp = recent.popleft()[1]
 
     # --------------------------------------------------------------- main thread
     def step(self) -> float:
@@ -283,7 +300,7 @@ class Simulator(Service):
         state = JointState(self.physics.dof_names, positions, velocities if self.cfg.velocities else None,
                            stamp=self.physics.time, seq=self.frame, stream=self.cfg.robot)
         self._pub.put(encode_joint_state(state, names_inline=self.announce(ares.LAYOUT_ID)))
-        self._newest_stamp = float(state.stamp)  # after the put: a command can only answer a frame sent
+        self.note_published(float(state.stamp), time.monotonic())  # after the put: a command answers a frame sent
         if self._ros_pub is not None:
             self._ros_pub.put(self._ros.encode(state.stamp, state.names, state.positions, state.velocities))
         self.counters["published"] += 1

@@ -219,13 +219,30 @@ def test_stale_and_replayed_commands_are_rejected_counted_and_the_targets_kept(b
     assert not thread.is_alive()
 
 
-def test_the_command_age_bound_is_configurable_and_0_turns_it_off():
+def test_a_command_is_stale_only_when_its_frame_is_old_in_sim_and_in_wall_time():
+    """The bound is configurable, 0 turns it off; a frame old in sim time but published just now
+    (--pace fast: sim time races ahead) or published long ago but no older in sim time (lockstep
+    waiting for its command) is not stale."""
     strict, off = Simulator(SimConfig(max_command_age_s=0.05)), Simulator(SimConfig(max_command_age_s=0.0))
     assert strict.command_age_s(0.0) is None and off.command_age_s(0.0) is None  # before any frame: every age
-    strict._newest_stamp = off._newest_stamp = 10.0  # as after publishing the frame of sim time 10 s
+    for sim in (strict, off):  # real time: a frame every 10 ms of sim and wall time, up to 10 s
+        for k in range(1001):
+            sim.note_published(k * 0.01, 100.0 + k * 0.01)
     assert strict.command_age_s(9.96) is None and strict.command_age_s(10.0) is None
-    assert strict.command_age_s(9.9) == pytest.approx(0.1)
+    assert strict.command_age_s(9.9) == pytest.approx(0.1) and strict.command_age_s(0.0) == pytest.approx(10.0)
     assert off.command_age_s(0.0) is None  # 0: any age is accepted
+    fast = Simulator(SimConfig(max_command_age_s=0.05))
+    for k in range(1001):  # 10 s of sim time in 0.1 s of wall time
+        fast.note_published(k * 0.01, 100.0 + k * 0.0001)
+    assert fast.command_age_s(9.5) is None  # 0.5 s behind in sim time, but published 5 ms ago
+    assert fast.command_age_s(5.5) is None  # 45 ms ago: within the bound
+    assert fast.command_age_s(4.0) == pytest.approx(6.0)  # 60 ms ago: over it, and 6 s behind
+    fast.note_published(10.01, 101.0)  # a second later
+    assert fast.command_age_s(9.5) == pytest.approx(0.51)
+    lockstep = Simulator(SimConfig(max_command_age_s=0.05))
+    lockstep.note_published(0.0, 100.0)
+    lockstep.note_published(0.01, 105.0)  # frame 1 waited 5 s for its command: sim time stood still
+    assert lockstep.command_age_s(0.01) is None and lockstep.command_age_s(0.0) is None
 
 
 def test_fast_mode_runs_a_fixed_sim_duration(bus, router):
