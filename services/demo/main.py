@@ -57,6 +57,7 @@ from shared.codec import CodecError, decode_joint_state, decode_message
 from shared.config import DEFAULT_ENDPOINT, ConfigError, load_config
 from shared.messages import END_KINDS, ControllerEvent, PerformRequest, RecognitionBatch, ServiceStats
 from shared.recognition.recognizer import DEFAULT_MODEL, MODELS
+from shared.recognition.tracking_model import REALTIME_TIMING_JITTER_S
 from shared.mocap import mocap_dir
 from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.service import setup_logging
@@ -205,7 +206,7 @@ class DemoConfig:
     lockstep: bool = field(default=True, metadata={
         "help": "run the simulator in lockstep with the controller (each tick waits for its command; as fast as "
                 "they go); --no-lockstep: paced to the wall clock, where on a loaded machine commands arrive "
-                "1-4 ticks late and the tracking model, fitted to lockstep physics, loses the movements"})
+                "1-4 ticks late (the tracking model then gets timing_jitter_s, docs/recognition.md)"})
 
     def __post_init__(self) -> None:
         if "/" not in self.endpoint:
@@ -250,7 +251,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         stack.start("controller")
         # one process hosts all five; its results block rather than drop (the simulator in lockstep sends
         # bursts, and the demo counts every frame's result)
-        stack.start("classifier", *PRIMITIVES, "--model", cfg.model, "--block-results", instance="classifier")
+        # paced to the wall clock, commands arrive late under load: the tracking model allows for it
+        timing = (["--option", f"timing_jitter_s={REALTIME_TIMING_JITTER_S}"]
+                  if not cfg.lockstep and cfg.model == "tracking" else [])
+        stack.start("classifier", *PRIMITIVES, "--model", cfg.model, "--block-results", *timing, instance="classifier")
         log.info("waiting for %d services (first start compiles numba kernels: up to a minute)", len(stack.members))
         try:
             stack.wait_ready(timeout=180)

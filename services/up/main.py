@@ -25,6 +25,7 @@ from pathlib import Path
 from shared import keys
 from shared.bus import BusError, open_session, reached
 from shared.config import BusConfig, ConfigError, load_config
+from shared.recognition.tracking_model import REALTIME_TIMING_JITTER_S
 from shared.service import setup_logging
 from shared.supervisor import STATE_FILE, AlreadyRunning, Spec, Supervisor, pid_alive, preload, read_state
 
@@ -128,8 +129,10 @@ def specs_of(cfg: UpConfig) -> list[Spec]:
                                                         "--journal", str(journal))))
     if "classifier" in cfg.services:  # one process hosts them all (faster: docs/classifier-service.md)
         instance = classifier_instance(cfg.primitives)
+        # a robot paced to the wall clock gets commands late under load: the tracking model allows for it
+        timing = ["--option", f"timing_jitter_s={REALTIME_TIMING_JITTER_S}"] if cfg.pace == "realtime" else []
         specs.append(Spec("classifier", instance, ("classify", *cfg.primitives, *as_role("classifier"),
-                                                   "--instance", instance)))
+                                                   "--instance", instance, *timing)))
     return specs
 
 

@@ -46,6 +46,13 @@ CONTEXT_STEP_DEG = 0.005
 IMPROVEMENTS = ("timing", "joint", "whole_body", "tolerance", "rest", "argmax")
 
 
+#: ``timing_jitter_s`` for a robot paced to the wall clock: one control tick (100 Hz). Under load its
+#: controller's commands arrive 1-4 ticks late and the arm lags its plan; without it the tracks of a
+#: movement die at the first stall (own recall 50-88 % at 2-20 stalls/s against 94-99 % with it,
+#: docs/recognition.md). The lockstep robot (``ares eval``, the demo) needs none.
+REALTIME_TIMING_JITTER_S = 0.01
+
+
 @dataclass(frozen=True)
 class TrackingOptions:
     """Settings of the tracking model; every field can be passed to ``make_recognizer``."""

@@ -119,3 +119,19 @@ def test_up_restarts_what_dies_and_the_controller_ends_what_it_left(tmp_path):
         if sup.poll() is None:
             sup.terminate()
             sup.wait(30)
+
+
+def test_a_wall_clock_robot_gets_the_classifiers_timing_allowance_and_a_fast_one_does_not():
+    """Paced to the wall clock, the robot's commands can arrive a tick late under load; the tracking
+    model is told so (docs/recognition.md: without it the tracks of a stalled movement die)."""
+    from services.up.main import UpConfig, specs_of
+    from shared.config import load_config
+    from shared.recognition.tracking_model import REALTIME_TIMING_JITTER_S
+
+    def classifier_args(*argv: str) -> tuple[str, ...]:
+        cfg = load_config(UpConfig, list(argv), prog="ares up")
+        return next(s for s in specs_of(cfg) if s.name == "classifier").argv
+
+    realtime = classifier_args("--run-dir", "/nonexistent")
+    assert ("--option", f"timing_jitter_s={REALTIME_TIMING_JITTER_S}") == realtime[-2:]
+    assert not any("timing_jitter_s" in a for a in classifier_args("--pace", "fast"))
