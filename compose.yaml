@@ -83,7 +83,9 @@ services:
   # streams (--group: each stream is classified by one of them; docs/deploy.md).
   classifier:
     <<: *service
-    command: ["classify", "--all", "--group", "classifiers"]
+    # timing_jitter_s: the simulator runs at wall-clock pace, where commands can arrive a tick late
+    # (shared.recognition.tracking_model.REALTIME_TIMING_JITTER_S, docs/recognition.md)
+    command: ["classify", "--all", "--group", "classifiers", "--option", "timing_jitter_s=0.01"]
 
   recorder:
     <<: *service
