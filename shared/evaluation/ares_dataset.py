@@ -265,15 +265,18 @@ def _assemble(rec: _Recorder, requests: list[PerformRequest], spec: AresSpec, en
         raise GenerationError(f"{timeouts} lockstep timeouts (a command took > {LOCKSTEP_TIMEOUT_S:g} s): "
                               "the run is not deterministic; is the machine overloaded?")
     period = 1.0 / spec.rate_hz
-    seqs = np.array(sorted(rec.states))
-    last = int(round(end_time / period))
-    if seqs.size == 0 or seqs[0] != 0 or seqs[-1] < last or np.any(np.diff(seqs[: last + 1]) != 1):
-        missing = sorted(set(range(last + 1)) - set(seqs.tolist()))[:5]
-        raise GenerationError(f"joint states lost (e.g. seq {missing}); the dataset would have holes")
     start_event = next((e for e in sorted(rec.events, key=lambda e: e.sim_time) if e.kind == "posture_achieved"), None)
     if start_event is None:
         raise GenerationError("the controller never reported the guard achieved")
+    # The dataset runs from the guard achieved to the end: every frame in between must be here. The
+    # frames before it are not data (the robot going to the guard); the very first may even be
+    # published before this process's subscription has reached the simulator (a fresh clone's CI
+    # lost seq 0 once, the controller having answered it at once).
     first = int(round(start_event.sim_time / period))
+    last = int(round(end_time / period))
+    missing = [k for k in range(first, last + 1) if k not in rec.states]
+    if missing:
+        raise GenerationError(f"joint states lost (e.g. seq {missing[:5]}); the dataset would have holes")
     times = np.array([rec.states[k][0] for k in range(first, last + 1)])
     frames = np.stack([rec.states[k][1] for k in range(first, last + 1)])
     movements = movements_from_events(rec.events)

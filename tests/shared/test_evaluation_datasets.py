@@ -95,3 +95,24 @@ def test_a_missing_mocap_folder_is_one_clear_error(tmp_path):
         load_dataset("kata", mocap_root=tmp_path)
     with pytest.raises(DatasetError, match="no .bvh or .amc files match"):
         negatives("none", str(tmp_path / "*.bvh"))
+
+
+def test_the_ares_run_needs_every_frame_from_the_guard_on_and_none_before():
+    """A frame lost before the guard is achieved is not data (a fresh clone's CI lost seq 0 once, the
+    controller having answered it before this process's subscription reached the simulator); a
+    frame lost after it is a hole, and the run fails naming it."""
+    from types import SimpleNamespace
+
+    from shared.evaluation.ares_dataset import GenerationError, _assemble
+    from shared.messages import ControllerEvent, ServiceStats
+
+    def run(kept: range) -> object:
+        states = {k: (k / 100.0, np.zeros(ares.DOF_COUNT)) for k in kept}
+        rec = SimpleNamespace(states=states, events=[ControllerEvent(kind="posture_achieved", sim_time=0.05)],
+                              sim_stats=ServiceStats(service="simulator", instance="eval-sim", wall_time=0.0, uptime_s=1.0))
+        return _assemble(rec, [], SimpleNamespace(rate_hz=100.0), end_time=0.2, wall_s=1.0)
+
+    out = run(range(1, 21))  # seq 0 lost, before the guard (seq 5)
+    assert out.times[0] == pytest.approx(0.05) and len(out.times) == 16
+    with pytest.raises(GenerationError, match=r"seq \[7\]"):
+        run([k for k in range(21) if k != 7])
