@@ -75,6 +75,12 @@ class NonFiniteError(CodecError):
     code = "nan"
 
 
+class BadValueError(CodecError):
+    """A joint position outside ±limits.MAX_ABS_POSITION."""
+
+    code = "bad_value"
+
+
 class BadTimeError(CodecError):
     """A time stamp outside [0, limits.MAX_TIME_S] seconds."""
 
@@ -383,6 +389,9 @@ def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfini
         if not np.isfinite(pos).all():
             bad = [names[i] for i in np.flatnonzero(~np.isfinite(pos))[:5]]
             raise NonFiniteError(f"non-finite positions for joints {bad}")
+        if np.abs(pos).max(initial=0.0) > limits.MAX_ABS_POSITION:
+            bad = [names[i] for i in np.flatnonzero(np.abs(pos) > limits.MAX_ABS_POSITION)[:5]]
+            raise BadValueError(f"positions beyond ±{limits.MAX_ABS_POSITION:g} for joints {bad}")
         if extra is not None and not np.isfinite(extra).all():
             raise NonFiniteError("non-finite velocities or gains")
     return kind, names, pos, extra, stamp, seq, stream, source, frame

@@ -49,6 +49,10 @@ MAX_JOINTS = 4096
 #: Times in seconds (sim time, source time, wall time): finite and in [0, MAX_TIME_S]. 2^33 s is
 #: 272 years of sim time, or the year 2242 as wall time; in ns it still fits an int64 (and MCAP's uint64).
 MAX_TIME_S = float(2**33)
+#: Joint positions (rad, or m for a slide): |q| <= MAX_ABS_POSITION. No joint turns 159 times; a value
+#: beyond is garbage, and once inside a recognizer's state (squares near 1e308) it would poison every
+#: later frame of its stream (found by benchmarks/fuzz.py: NaN results ever after).
+MAX_ABS_POSITION = 1e3
 #: Sequence numbers: in [0, MAX_SEQ], so they are exact in JSON (float64) and in int64 arithmetic.
 MAX_SEQ = 2**53 - 1
 #: A forward jump in a stream's sequence numbers larger than this is a discontinuity (a restarted

@@ -156,9 +156,11 @@ def decode_single(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.
         raise _MissingJoints(plan)
     pos = np.frombuffer(payload, dtype="<f8", count=n, offset=off)
     _m, _v, _k, _f, _n, seq, stamp, _l, _fr = _HEADER.unpack_from(payload, 0)
-    # one reduction instead of isfinite().all(): any NaN/inf makes the sum non-finite (|q| << 1e308);
-    # a time or seq outside shared.limits goes to the codec too, which words the rejection
-    if not (math.isfinite(pos.sum()) and 0.0 <= stamp <= limits.MAX_TIME_S and 0 <= seq <= limits.MAX_SEQ) or (
+    # two reductions instead of isfinite().all() and abs(): a NaN fails both comparisons, so a NaN,
+    # an inf, a position beyond shared.limits, a time or a seq out of range go to the codec, which
+    # words the rejection
+    if not (-limits.MAX_ABS_POSITION <= pos.min() and pos.max() <= limits.MAX_ABS_POSITION
+            and 0.0 <= stamp <= limits.MAX_TIME_S and 0 <= seq <= limits.MAX_SEQ) or (
             need > off + 8 * n and not math.isfinite(np.frombuffer(payload, "<f8", n, off + 8 * n).sum())):
         return _decode_one(payload, mapper)  # the codec names the bad joints
     return seq, stamp, pos[plan.index]
@@ -252,6 +254,14 @@ def decode_block(payloads: Sequence[bytes], mapper: LayoutMapper) -> Block:
             what = [plan.names[c] for c in cols] or ["velocities"]
             reject("nan", f"non-finite values in {nbad} frame(s), e.g. seq {int(seq[first])}: {what}", nbad)
             seq, stamp, pos_all = seq[finite], stamp[finite], pos_all[finite]
+        in_range = (np.abs(pos_all) <= limits.MAX_ABS_POSITION).all(axis=1)
+        if not in_range.all():  # the codec's order: non-finite first, then out of range
+            nbad = int((~in_range).sum())
+            first = int(np.flatnonzero(~in_range)[0])
+            what = [plan.names[c] for c in np.flatnonzero(np.abs(pos_all[first]) > limits.MAX_ABS_POSITION)[:5]]
+            reject("bad_value", f"positions beyond ±{limits.MAX_ABS_POSITION:g} in {nbad} frame(s), "
+                   f"e.g. seq {int(seq[first])}: {what}", nbad)
+            seq, stamp, pos_all = seq[in_range], stamp[in_range], pos_all[in_range]
         seqs.append(seq)
         stamps.append(stamp)
         rows.append(pos_all[:, plan.index])

@@ -215,3 +215,22 @@ def test_stream_table_is_bounded_and_expires_idle_streams():
     expired = table.expire(now=12.0)
     assert [k for k, _ in expired] == ["a"] and len(table) == 1 and table.get("b") is not None
     assert table.add("c", StreamState("r", "c", last_seen=12.0))
+
+
+@pytest.mark.parametrize("value", [1e300, -1e300, limits.MAX_ABS_POSITION * 1.01])
+def test_a_position_beyond_the_limit_is_rejected_by_both_paths_and_its_neighbours_kept(value):
+    """A finite but absurd joint value (found by the fuzz: 1e300 rad poisoned the tracking model's
+    stream state, NaN results ever after) is rejected as bad_value, in a block and alone."""
+    mapper = LayoutMapper(DOFS)
+    (good0, q0), (bad, _), (good2, q2) = frame(0), frame(1), frame(2)
+    bad = bytearray(bad)
+    bad[-8:] = np.float64(value).tobytes()  # the last joint
+    block = decode_block([good0, bytes(bad), good2] * 2, mapper)
+    assert [b.code for b in block.bad] == ["bad_value"] and block.bad[0].count == 2
+    np.testing.assert_array_equal(block.positions, np.stack([cols(q0), cols(q2)] * 2))
+    with pytest.raises(CodecError) as info:
+        decode_single(bytes(bad), mapper)
+    assert error_code(info.value) == "bad_value" and ares.DOF_NAMES[-1] in str(info.value)
+    edge = bytearray(good0)
+    edge[-8:] = np.float64(-limits.MAX_ABS_POSITION).tobytes()  # on the limit: accepted
+    assert decode_single(bytes(edge), mapper)[0] == 0
