@@ -27,13 +27,14 @@ Keys of the JSON object (the last line printed):
 * ``alive``: per service, whether its process still ran and its liveliness token was up after the
   fuzzing; ``all_alive``.
 * ``good_perform``: the end event kind of a perform request sent after the fuzzing ("finished").
-* ``good_results``: per classifier, results received for the 60-frame good mocap stream;
-  ``jab_recognized_fraction``: fraction of those the jab classifier decided were a jab.
+* ``good_results``: per classifier, results received for the good mocap stream (``GOOD_FRAMES``
+  = 120 frames: the guard held 0.5 s, a jab, the guard);
+  ``jab_recognized_fraction``: fraction of the jab's own frames the jab classifier decided were a jab.
 * ``mcap``: ``readable`` (the file reads back to the end), ``messages``, ``raw`` (kept on ``_raw/``
   topics with the reason) after the recorder's clean stop.
 * ``exit_codes``: of every service after SIGTERM.
 * ``elapsed_s``: fuzzing time; ``payloads_per_s``; ``load_average_1min``.
-* ``targets``, ``met``: all alive, good perform finished, every classifier 60 results, jab
+* ``targets``, ``met``: all alive, good perform finished, every classifier 120 results, jab
   recognized on ≥ half the frames, the MCAP readable, every exit code 0, ≥ 100,000 payloads
   (not required of ``--quick``).
 
@@ -53,7 +54,7 @@ from collections import Counter, deque
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import jab_frames, member_key, mocap_payload, running_stack  # noqa: E402
+from _harness import member_key, running_stack  # noqa: E402
 
 import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
@@ -65,6 +66,7 @@ from shared.control.client import perform  # noqa: E402
 from shared.messages import (ControllerEvent, DecisionEvent, ErrorReport, PerformRequest, Prediction,  # noqa: E402
                              RecognitionResult, ServiceStats)
 
+GOOD_FRAMES = 120  # the good stream after the fuzzing (good_stream)
 HOSTILE_FLOATS = [1e300, -1e300, float("nan"), float("inf"), -float("inf"), -1.0, 2.0**64, 5e-324, 0.0]
 HOSTILE_INTS = [2**62, 2**63 - 1, -(2**63), -1, 2**53, 2**32, 0]
 HOSTILE_JSON = [1e300, -1e300, 2**62, -1, "x" * 100_000, "j" * 65, None, [], {}, True, "NaN", [[[[]]]] * 10]
@@ -229,16 +231,32 @@ def good_input(stack, probe, primitives) -> dict:
     pub = stack.session.declare_publisher(keys.mocap_joint_states("goodcheck"),
                                           congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.5)
-    for i, q in enumerate(jab_frames(60)):
-        pub.put(mocap_payload(q, i, "goodcheck", inline=i == 0))
+    frames, times, labels = good_stream()
+    for i, (q, t) in enumerate(zip(frames, times)):
+        pub.put(encode_joint_state(JointState(ares.DOF_NAMES, q, stamp=float(t), seq=i, stream="goodcheck"),
+                                   names_inline=i == 0))
         time.sleep(0.01)
     time.sleep(2.0)
     with probe.lock:
         got = {p: probe.results.get(("mocap", "goodcheck", p), []) for p in primitives}
     out["good_results"] = {p: len(r) for p, r in got.items()}
-    jab = got.get("jab", [])
+    jab = [r for r in got.get("jab", []) if labels[r.seq] == 0]  # the jab's own frames
     out["jab_recognized_fraction"] = round(float(np.mean([r.decision for r in jab])), 3) if jab else None
     return out
+
+
+def good_stream() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GOOD_FRAMES whole-body frames a user's stream would have: the guard held, a jab, the guard
+    (kinematic, shared.recognition.synthetic), with their times and labels (0: the jab)."""
+    from shared.primitive import PRIMITIVES_DIR, Primitive
+    from shared.recognition.synthetic import Step, body_stream
+
+    jab = Primitive.load(PRIMITIVES_DIR / "jab.json")
+    middle = tuple(float(v) for v in jab.adverb_ranges.mean(axis=1))
+    frames, times, labels = body_stream([jab], [Step("hold", 0.5), Step("move", 0.5, 0, adverbs=middle),
+                                                Step("hold", 0.19)])
+    assert len(frames) == GOOD_FRAMES, len(frames)
+    return frames, times, labels
 
 
 def read_mcap(path: Path) -> dict:
@@ -280,9 +298,9 @@ def main() -> int:
             reported = {k: sum(v.values()) for k, v in probe.errors.items() if k in members}
     codes = dict(stack.exit_codes)
     mcap = read_mcap(out / "run.mcap")
-    targets = {"payloads": 100_000, "good_results_per_classifier": 60, "jab_recognized_fraction_min": 0.5}
+    targets = {"payloads": 100_000, "good_results_per_classifier": GOOD_FRAMES, "jab_recognized_fraction_min": 0.5}
     met = (all(alive.values()) and good["good_perform"] == "finished"
-           and all(v == 60 for v in good["good_results"].values())
+           and all(v == GOOD_FRAMES for v in good["good_results"].values())
            and (good["jab_recognized_fraction"] or 0) >= 0.5 and mcap["readable"]
            and all(c == 0 for c in codes.values()) and (args.quick or sum(sent.values()) >= 100_000))
     result.update({
