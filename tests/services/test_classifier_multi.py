@@ -12,12 +12,13 @@ import zenoh
 from services.classifier.main import ClassifierConfig, ClassifierService
 from services.classifier.vocabulary import JOINT_VOCABULARY, PEOPLE, ROBOT, Vocabulary, kind_of, recognizer_of
 from shared import ares, keys
-from shared.codec import JointState, decode_message, encode_joint_state
+from shared.codec import JointState, encode_joint_state
 from shared.messages import DecisionEvent, ErrorReport, RecognitionBatch, RecognitionResult
 from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.recognition.recognizer import select_columns
 from shared.recognition.synthetic import Step, body_stream
 from tests.conftest import wait_for
+from tests.services.test_classifier_service import Collector
 
 FIVE = ("jab", "hook", "elbow", "shield", "uppercut")
 HUMAN_PUNCH = PRIMITIVES_DIR / "segments" / "punch.primitive.json"
@@ -56,23 +57,6 @@ def stream(prims: list[Primitive], order=(0, 4)) -> tuple[np.ndarray, np.ndarray
 def payloads(q: np.ndarray, t: np.ndarray, first_seq: int = 0) -> list[bytes]:
     return [encode_joint_state(JointState(ares.DOF_NAMES, q[i], stamp=float(t[i]), seq=first_seq + i, stream="s"),
                                names_inline=False) for i in range(len(q))]
-
-
-class Collector:
-    def __init__(self, bus: zenoh.Session, key: str, cls) -> None:
-        self.items: list = []
-        self._lock = threading.Lock()
-        self._cls = cls
-        self._sub = bus.declare_subscriber(key, self._on)
-
-    def _on(self, sample: zenoh.Sample) -> None:
-        item = decode_message(self._cls, sample.payload.to_bytes())
-        with self._lock:
-            self.items.append((str(sample.key_expr), item))
-
-    def where(self, key: str) -> list:
-        with self._lock:
-            return [m for k, m in self.items if k == key]
 
 
 def start(router: str, vocab: Vocabulary, **kw) -> tuple[ClassifierService, threading.Thread]:

@@ -63,8 +63,8 @@ class Collector:
     def __init__(self, bus: zenoh.Session, key: str, cls) -> None:
         self.items: list = []
         self._lock = threading.Lock()
+        self._cls = cls  # before subscribing: a sample may arrive at once
         self._sub = bus.declare_subscriber(key, self._on)
-        self._cls = cls
 
     def _on(self, sample: zenoh.Sample) -> None:
         item = decode_message(self._cls, sample.payload.to_bytes())
