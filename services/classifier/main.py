@@ -456,7 +456,11 @@ class ClassifierService(Service):
         probability, llr, phase, decision = res.probability, res.log_likelihood_ratio, res.phase, res.decision
         # one reduction for all three (values are bounded, so the sum is finite exactly when they all are)
         if not math.isfinite(float(probability.sum() + llr.sum() + phase.sum())):
-            self.report_error("internal", "recognizer returned non-finite values; results withheld", key)
+            # a state that produced NaN would produce it for every later frame: start the stream afresh
+            self.report_error("internal", "recognizer returned non-finite values; results withheld and the "
+                              "stream's state reset", key)
+            self.vocab.reset(state.recognizer)
+            state.resets += 1
             return
         if float(probability.max()) > 1.0:
             probability = np.minimum(probability, 1.0)  # rounding never leaves [0, 1] in a message

@@ -11,7 +11,7 @@ import zenoh
 
 from services.classifier.main import ClassifierConfig, ClassifierService
 from services.classifier.vocabulary import JOINT_VOCABULARY, PEOPLE, ROBOT, Vocabulary, kind_of, recognizer_of
-from shared import ares, keys
+from shared import ares, keys, limits
 from shared.codec import JointState, encode_joint_state
 from shared.messages import DecisionEvent, ErrorReport, RecognitionBatch, RecognitionResult
 from shared.primitive import PRIMITIVES_DIR, Primitive
@@ -270,3 +270,25 @@ def test_cli_takes_several_primitives_all_and_model_options(capsys):
     assert classify_main(["jab", "--option", "no_such_option=1", "--connect", "tcp/127.0.0.1:1"]) == 2
     assert "no_such_option" in capsys.readouterr().err
 
+
+
+def test_a_state_that_gives_non_finite_results_is_reported_and_the_stream_starts_afresh(bus, service, prims,
+                                                                                        monkeypatch):
+    """Defence in depth behind the input limits: with the position limit lifted, a 1e300 rad frame (the
+    fuzz's) turns a tracking stream's state NaN; its results are withheld, the error is reported and
+    the stream starts again, rather than every later frame being lost."""
+    monkeypatch.setattr(limits, "MAX_ABS_POSITION", float("inf"))
+    combined = Collector(bus, "recognition/mocap/p", RecognitionBatch)
+    errors = Collector(bus, "service/classifier/multi/errors", ErrorReport)
+    wait_matched(service.session, "recognition/mocap/p")
+    q, t = stream(prims, order=(0,))
+    huge = q.copy()
+    huge[10] = 1e300
+    data = payloads(huge, t)
+    feed(service, "mocap/p/joint_states", data[:40], [10, 1, 29])
+    assert wait_for(lambda: sum(len(m.seq) for m in combined.where("recognition/mocap/p")) == 39, timeout=20)
+    seqs = [x for m in combined.where("recognition/mocap/p") for x in m.seq]
+    assert seqs == [*range(10), *range(11, 40)]  # frame 10's results withheld, the rest published
+    state = service.table.get("mocap/p/joint_states")
+    assert state.resets == 1
+    assert wait_for(lambda: any(e.code == "internal" and "reset" in e.detail for _, e in errors.items), timeout=10)
