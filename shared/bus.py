@@ -67,6 +67,12 @@ def zenoh_config(bus: BusConfig, *, dictionary_file: str | None = None) -> zenoh
     # bigger one is dropped by the transport before any service copies it (the link stays up).
     if not _sets(conf, "transport/link/rx/max_message_size"):
         conf.insert_json5("transport/link/rx/max_message_size", json.dumps(limits.MAX_MESSAGE_BYTES))
+    # Zenoh (>= 1.1) implicitly moves every put, query and reply over 3 KB between processes of one
+    # host through a 16 MB shared-memory pool, where that limit does not apply: a 10 MB message
+    # got through or was dropped depending on the pool's state. Our frames are ~1 KB, so nothing
+    # hot used it; off, the limit holds on every link (a deployment's file may turn it back on).
+    if not _sets(conf, "transport/shared_memory/transport_optimization/enabled"):
+        conf.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     user, password = program_credentials(bus.credentials)
     if user is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))

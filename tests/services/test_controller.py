@@ -216,8 +216,10 @@ def test_hostile_stamps_and_requests_change_nothing(stack):
     huge = json.dumps({"primitive": "j" * 900_000, "id": "big"}).encode()
     reply = perform(stack.session, "ares", huge, 10.0)
     assert reply is not None and reply.code == "malformed" and reply.primitive == "" and len(reply.reason) < 1100, reply
-    reply = perform(stack.session, "ares", b"x" * (10 << 20), 10.0)  # 10 MB: refused unread
+    reply = perform(stack.session, "ares", b"x" * (3 << 19), 10.0)  # 1.5 MB: over the JSON limit, refused unread
     assert reply is not None and reply.code == "malformed" and "larger than the limit" in reply.reason, reply
+    # 10 MB: over the transport's limit, dropped before the controller copies it (so, no reply)
+    assert perform(stack.session, "ares", b"x" * (10 << 20), 2.0) is None
     stack.session.put(keys.joint_states("ares"), b"x" * (10 << 20))  # dropped by the transport (shared.limits)
     assert stack.ctl.alive()
     assert stack.perform(primitive="shield", duration_s=0.3, id="after").accepted  # still serving

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -175,3 +176,23 @@ def test_samples_carry_their_publish_time_and_what_their_payload_is(router):
         assert sample.timestamp is not None
         assert before - 1e8 <= sample_time_ns(sample, 0) <= received  # the publisher's clock, at put
     assert sample_time_ns(type("Unstamped", (), {"timestamp": None})(), 42) == 42
+
+
+def test_a_message_over_the_limit_is_dropped_between_processes_of_one_host(router):
+    """The transport's size limit holds on loopback too: Zenoh's implicit shared-memory transport,
+    which carried same-host messages over 3 KB past it, is off (a 10 MB request was delivered or
+    not depending on its pool's state)."""
+    from shared import limits
+
+    sizes = []
+    with ExitStack() as stack:
+        sub_session = stack.enter_context(open_session(client_config(router)))
+        pub_session = stack.enter_context(open_session(client_config(router)))
+        sub_session.declare_subscriber("t/big", lambda s: sizes.append(len(s.payload.to_bytes())))
+        publisher = pub_session.declare_publisher("t/big")
+        assert wait_for(lambda: publisher.matching_status.matching, 10)
+        for size in (limits.MAX_MESSAGE_BYTES + 1, 10 << 20, 64 << 10, limits.MAX_MESSAGE_BYTES // 2):
+            publisher.put(b"x" * size)
+        assert wait_for(lambda: len(sizes) >= 2, 10), sizes
+        time.sleep(0.5)  # room for anything that came late
+    assert sizes == [64 << 10, limits.MAX_MESSAGE_BYTES // 2]
