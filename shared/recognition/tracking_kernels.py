@@ -179,6 +179,10 @@ def _held(ipar, fdat, d, nvar):
 def _context_level(extra: float, step: float, levels: int) -> int:
     if extra < step / math.sqrt(2.0):
         return 0
+    # The top level for anything at or past it, NaN and inf too: int() of those is garbage, an
+    # index out of every buffer (a segfault) or an exponent that overflows in _context_extra.
+    if not extra < step * 2.0 ** (levels - 2):
+        return levels - 1
     lv = int(math.floor(math.log2(extra / step) + 0.5)) + 1
     return min(lv, levels - 1)
 

@@ -446,3 +446,17 @@ def test_commands_on_time_leave_the_lockstep_robot_as_it_was():
     assert seq == [d2(i) for i in range(500)] and max(seq) <= 4 and 0 < sum(s > 0 for s in seq) < 250
     with pytest.raises(ValueError):
         stall_delays(200.0, 4, seed=0)
+
+
+def test_an_absurd_value_gives_non_finite_results_not_a_crash(rec):
+    """1e300 rad (beyond the codec's limit, so only from a caller that skips it) once made
+    ``int()`` of a non-finite context width overflow inside the kernel; now the results say NaN
+    (what the classifier service resets a stream on) in batch and push alike."""
+    q, t, _ = body_stream([], [Step("hold", 0.2)])
+    x = columns(rec, q)
+    x[5, 10] = 1e300
+    out = rec.batch(x, t)
+    assert np.isfinite(out.log_likelihood_ratio[:5]).all() and not np.isfinite(out.log_likelihood_ratio[5]).all()
+    state = rec.new_stream()
+    results = [rec.push(state, np.ascontiguousarray(x[i]), t[i]).log_likelihood_ratio.copy() for i in range(len(t))]
+    assert np.isfinite(results[4]).all() and not np.isfinite(results[5]).all()
