@@ -112,7 +112,7 @@ def member_key(member) -> str:
 
 
 @contextmanager
-def running_stack(out: Path, primitives=("jab", "hook", "elbow", "shield", "uppercut"), record: bool = True,
+def running_stack(out: Path, primitives=ares.PRIMITIVES, record: bool = True,
                   recorder_args: tuple[str, ...] = (), ready_timeout: float = 180.0,
                   results_key: str = "recognition/*/*/*"):
     """Router (in this process), recorder, simulator (real time), controller and one classifier per

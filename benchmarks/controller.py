@@ -49,7 +49,7 @@ from shared.primitive import Primitive  # noqa: E402
 from shared.robot import Robot  # noqa: E402
 from shared.control.client import perform  # noqa: E402
 
-NAMES = ("jab", "hook", "elbow", "shield", "uppercut")
+NAMES = ares.PRIMITIVES
 RATE_HZ = 100.0
 
 

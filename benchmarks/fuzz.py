@@ -279,7 +279,7 @@ def main() -> int:
     parser.add_argument("--out", default=None, help="folder for logs and the MCAP (default: a temp folder)")
     args = parser.parse_args()
     n = 3_000 if args.quick else args.payloads
-    primitives = ("jab", "hook") if args.quick else ("jab", "hook", "elbow", "shield", "uppercut")
+    primitives = ("jab", "hook") if args.quick else ares.PRIMITIVES
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ares-fuzz-"))
     result: dict = {"benchmark": "fuzz", "quick": args.quick}
     with running_stack(out, primitives) as (stack, probe):

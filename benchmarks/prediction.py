@@ -81,7 +81,7 @@ from shared.streams import LayoutMapper, decode_single  # noqa: E402
 from services.controller.main import ControllerConfig, build_controller  # noqa: E402
 from services.predictor.main import PredictorConfig, build_predictor  # noqa: E402
 
-NAMES = ("jab", "hook", "elbow", "shield", "uppercut")
+NAMES = ares.PRIMITIVES
 RATE = 100.0
 PROGRESS = (25, 50, 75)
 PUNCH_CLIP = "bandai-namco-1/dataset-1_punch_normal_002.bvh"

@@ -59,6 +59,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from shared import ares  # noqa: E402
 from shared.primitive import Primitive  # noqa: E402
 from shared.recognition import Classifier, SamplingSettings  # noqa: E402
 from shared.recognition.synthetic import realistic_stream, synthetic_primitive  # noqa: E402
@@ -213,7 +214,7 @@ def tracking_figures(frames: int, repeats: int, cache: Path) -> dict:
     from shared.recognition.tracking_model import IMPROVEMENTS
     from shared.robot import Robot
 
-    names = ("jab", "hook", "elbow", "shield", "uppercut")
+    names = ares.PRIMITIVES
     prims = [Primitive.load(REPO / "models" / "primitives" / f"{n}.json") for n in names]
     rng = np.random.default_rng(17)
     steps = [Step("hold", 0.5)]

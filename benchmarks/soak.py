@@ -66,7 +66,7 @@ from shared.control.client import perform  # noqa: E402
 from shared.messages import PerformRequest  # noqa: E402
 
 RATED_RECORDER_MSGS_PER_S = 10_000
-PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
+PRIMITIVES = ares.PRIMITIVES
 STALL_MS = 100.0
 
 

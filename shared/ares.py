@@ -13,6 +13,9 @@ from __future__ import annotations
 from shared.codec import LAYOUTS
 
 ROBOT = "ares"
+#: The robot's authored primitives (§IV; exemplars in models/primitives/), in the paper's order: the
+#: vocabulary its controller, classifiers, demo and evaluation use unless told otherwise.
+PRIMITIVES: tuple[str, ...] = ("jab", "hook", "elbow", "shield", "uppercut")
 AXES = ("x", "y", "z")
 SPINE = tuple(f"spine_{i:02d}" for i in range(1, 25))
 HEAD = ("neck", "head")

@@ -45,7 +45,7 @@ from shared.service import Service
 
 # The five of §IV and the robot's punch (models/primitives/punch.json, derived from the human-fitted
 # one): the imitator answers a human's punch with it (docs/prediction.md).
-DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut", "punch"]
+DEFAULT_PRIMITIVES = [*ares.PRIMITIVES, "punch"]
 #: Events after which the journal is rewritten (what is in flight changed).
 JOURNALED = ("accepted", "started", *END_KINDS)
 

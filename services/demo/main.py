@@ -51,7 +51,7 @@ import zenoh
 
 from shared.control.client import perform
 from shared.stack import REPO, Stack
-from shared import keys
+from shared import ares, keys
 from shared.bus import BusError
 from shared.codec import CodecError, decode_joint_state, decode_message
 from shared.config import DEFAULT_ENDPOINT, ConfigError, load_config
@@ -63,7 +63,7 @@ from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.service import setup_logging
 
 log = logging.getLogger("ares.demo")
-PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
+PRIMITIVES = ares.PRIMITIVES
 DEFAULT_MOCAP = "bandai-namco-1/dataset-1_punch_normal_002.bvh"  # in the mocap folder
 
 

@@ -39,7 +39,7 @@ from shared.primitive import Primitive, PrimitiveFileError, resolve_primitive
 from shared.service import Service
 from shared.streams import LayoutMapper, decode_single, error_code
 
-DEFAULT_PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
+DEFAULT_PRIMITIVES = list(ares.PRIMITIVES)
 _FRAME, _RESULT = 0, 1
 
 

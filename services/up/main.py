@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared import keys
+from shared import ares, keys
 from shared.bus import BusError, open_session, reached
 from shared.config import BusConfig, ConfigError, load_config
 from shared.recognition.tracking_model import REALTIME_TIMING_JITTER_S
@@ -31,7 +31,7 @@ from shared.supervisor import STATE_FILE, AlreadyRunning, Spec, Supervisor, pid_
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_RUN_DIR = REPO / ".cache" / "up"
-PRIMITIVES = ["jab", "hook", "elbow", "shield", "uppercut"]
+PRIMITIVES = list(ares.PRIMITIVES)
 ROUTER = "router"  # the one member without a liveliness token
 
 

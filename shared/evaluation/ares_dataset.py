@@ -49,7 +49,7 @@ from shared.stack import Stack
 
 log = logging.getLogger("ares.eval.ares")
 
-DEFAULT_PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
+DEFAULT_PRIMITIVES = ares.PRIMITIVES
 ROBOT = "ares"
 STALL_TIMEOUT_S = 60.0  # no new frame for this long (wall): the run is stuck
 LOCKSTEP_TIMEOUT_S = 10.0  # a tick whose command takes this long is a failure, not a slow machine

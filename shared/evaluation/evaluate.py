@@ -43,7 +43,7 @@ from shared.mocap.segments import mirror_q
 from shared.primitive import PRIMITIVES_DIR, Primitive
 from shared.recognition.recognizer import MODELS, make_recognizer, select_columns
 
-ROBOT_PRIMITIVES = ("jab", "hook", "elbow", "shield", "uppercut")
+ROBOT_PRIMITIVES = ares.PRIMITIVES
 PUNCH = "punch"
 #: Table I of the paper (per data point), and the contract's single figure per dataset.
 TABLE_I = {"ares": {"n=1": 0.9661, "n=2": 0.9661}, "animations": {"n=1": 0.9994, "n=2": 0.9994},
