@@ -38,8 +38,17 @@ ALL_RECOGNITION = "recognition/**"
 ALL_RECOGNITION_BATCHES = "recognition/*/*"
 ALL_ERRORS = "**/errors"
 ALL_SERVICES = "service/**"
-#: What the recorder subscribes to by default: every key of this system.
-SYSTEM_KEYS = ("robot/**", "mocap/**", "recognition/**", "prediction/**", "service/**")
+#: Every primitive's decision events (DecisionEvent), and no per-primitive result key.
+ALL_DECISION_EVENTS = "recognition/*/*/*/events"
+#: Every key of this system.
+SYSTEM_KEYS = ("robot/**", "mocap/**", ALL_RECOGNITION, "prediction/**", "service/**")
+#: What the recorder subscribes to by default: every key of this system except the per-primitive
+#: results ``recognition/{source}/{stream}/{primitive}``. The classifier publishes those only while a
+#: subscriber matches them (``--per-primitive matched``), and the batches carry the same values, so a
+#: recorder on ``recognition/**`` would make it publish (and pay for) them all the time
+#: (docs/recorder.md, "What is recorded"). ``--keys 'recognition/**'`` records them too.
+RECORDER_DEFAULT_KEYS = ("robot/**", "mocap/**", ALL_RECOGNITION_BATCHES, ALL_DECISION_EVENTS, "prediction/**",
+                         "service/**")
 
 
 def chunk(value: str, what: str = "key chunk", max_chars: int = limits.MAX_NAME_CHARS) -> str:

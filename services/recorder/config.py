@@ -33,13 +33,16 @@ class RecorderConfig(ServiceConfig):
       ares record                                   # recordings/ares-<UTC time>.mcap
       ares record --mcap run.mcap --rrd run.rrd
       ares record --mcap '' --rerun-serve           # live only: rerun rerun+http://127.0.0.1:9876/proxy
-      ares record --keys 'robot/**' 'recognition/**'
+      ares record --keys 'robot/**' 'recognition/**'   # with the per-primitive results
     """
 
     mcap: str = field(default="recordings/ares-{time}.mcap",
                       metadata=_h("MCAP file to write ({time} = UTC start time; '' = no MCAP)", metavar="FILE"))
-    keys: list[str] = field(default_factory=lambda: list(keys.SYSTEM_KEYS),
-                            metadata=_h("key expressions to record", metavar="KEY"))
+    keys: list[str] = field(default_factory=lambda: list(keys.RECORDER_DEFAULT_KEYS),
+                            metadata=_h(
+        "key expressions to record (default: every key of the system but the classifiers' per-primitive results, "
+        "which the batches on recognition/*/* carry; 'recognition/**' records those too, and makes the "
+        "classifiers publish them)", metavar="KEY"))
     liveliness: bool = field(default=True, metadata=_h("also record liveliness tokens (service/**) appearing and leaving"))
     chunk_bytes: int = field(default=1 << 20, metadata=_h("close an MCAP chunk at this many uncompressed bytes"))
     chunk_seconds: float = field(default=1.0, metadata=_h("close an MCAP chunk after this many seconds (a crash loses at most one chunk)"))

@@ -6,14 +6,15 @@ Entity paths (``{src}/{stream}`` is ``robot/ares`` or ``mocap/<name>``):
 |---|---|
 | ``/world/{src}/{stream}/{boxes,capsules,ellipsoids}`` | the Ares geoms posed from that stream's joint_states; mocap streams stand beside the robot |
 | ``/joints/{src}/{stream}/{primitive}`` | time series of the DOFs that primitive uses (one line per DOF) |
-| ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1]; one plot per stream, one line per primitive |
+| ``/recognition/{src}/{stream}/{primitive}`` | P(C\\|X) in [0, 1]; one plot per stream, one line per primitive: from the stream's RecognitionBatch, or from RecognitionResult for a stream with no batch seen (never both) |
 | ``/recognition/{src}/{stream}/threshold`` | the decision threshold, drawn in that plot |
 | ``/world/{src}/{stream}/prediction/{primitive}`` | the effector's predicted path (from Prediction messages) |
 | ``/world/{src}/{stream}/prediction/{primitive}/end`` | the effector's predicted end position (a point; larger once final) |
 | ``/world/{src}/{stream}/observed/{primitive}`` | the effector's observed path since the predicted movement began |
 | ``/log/events/{robot}``, ``/log/decisions/…``, ``/log/errors``, ``/log/services``, ``/log/raw`` | text logs |
 
-Timelines: ``wall_time`` on everything (the sample's Zenoh timestamp, ≈ when it was published),
+Timelines: ``wall_time`` on everything (the sample's Zenoh timestamp, ≈ when it was published; a
+RecognitionBatch's earlier frames a little before it, see :meth:`RerunLogger.log_recognition_batch`),
 the one timeline robot and mocap figures share and the blueprint selects; besides it ``sim_time``
 for the robot's messages (their sim clock) and ``source_time`` for mocap streams (the file's clock).
 
@@ -38,7 +39,8 @@ import rerun.blueprint as rrb
 
 from shared import limits
 from shared.codec import JointCommand, JointState
-from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionResult
+from shared.messages import (ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionBatch,
+                             RecognitionResult)
 from shared.recording.figures import FigurePlaces, resolve
 from shared.recording.records import LivelinessRecord
 from shared.recording.topics import Decoded, RAW_PREFIX
@@ -194,6 +196,14 @@ class _Series:
         self.walls.append(wall_ns)
         self.rows.append(values)
 
+    def add_block(self, times: np.ndarray, walls: np.ndarray, values: np.ndarray) -> None:
+        """Rows ``values`` (t, m) at ``times`` (t,) of the series' timeline and ``walls`` (t,) ns."""
+        if not self.rows:
+            self.since = time.monotonic()
+        self.times.extend(times.tolist())
+        self.walls.extend(walls.tolist())
+        self.rows.extend(values)
+
     def send(self, rec: rr.RecordingStream, path: str) -> None:
         if not self.rows:
             return
@@ -244,10 +254,13 @@ class RerunLogger:
         self.places = FigurePlaces()
         self._placed: set[str] = set()
         self._threshold_at: dict[str, float] = {}
+        self._batched: set[tuple[str, str]] = set()  # streams whose RecognitionBatch is drawn (bounded by _stream_known)
+        self._batch_wall: dict[tuple[str, str], int] = {}  # each such stream's last batch's log time, ns
         self._tracks: limits.BoundedDict = limits.BoundedDict(MAX_SERIES)  # (stream base, primitive) -> movement predicted
         self.logged = 0
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self._log = {RecognitionResult: self.log_recognition, ControllerEvent: self.log_controller_event,
+        self._log = {RecognitionResult: self.log_recognition, RecognitionBatch: self.log_recognition_batch,
+                     ControllerEvent: self.log_controller_event,
                      DecisionEvent: self.log_decision, ErrorReport: self.log_error, LivelinessRecord: self.log_liveliness,
                      Prediction: self.log_prediction, JointState: self.log_joint_state}
 
@@ -263,6 +276,21 @@ class RerunLogger:
             series.send(self.rec, path)
             series.timeline = timeline
         series.add(t, wall_ns, values)
+        if len(series.rows) >= self.batch_rows:
+            series.send(self.rec, path)
+
+    def _scalar_rows(self, path: str, timeline: str, times: np.ndarray, walls: np.ndarray, values: np.ndarray) -> None:
+        """:meth:`_scalars` for a run of rows (a RecognitionBatch's frames) at once."""
+        series = self._series.get(path)
+        if series is None:
+            if len(self._series) >= MAX_SERIES:
+                self.skipped += 1
+                return
+            series = self._series[path] = _Series(timeline)
+        elif series.timeline != timeline:
+            series.send(self.rec, path)
+            series.timeline = timeline
+        series.add_block(times, walls, values)
         if len(series.rows) >= self.batch_rows:
             series.send(self.rec, path)
 
@@ -319,8 +347,10 @@ class RerunLogger:
         self.rec.log("log/raw", rr.TextLog(f"{item.topic[len(RAW_PREFIX):]}: {item.error}: {item.detail}", level="WARN"))
 
     def log_recognition(self, item: Decoded, log_ns: int) -> bool | None:
+        """One primitive's result for one frame, unless the stream's batches are drawn (see
+        :meth:`log_recognition_batch`): per-primitive results only for streams with no batch seen."""
         r: RecognitionResult = item.value
-        if not self._stream_known(r.source, r.stream):
+        if (r.source, r.stream) in self._batched or not self._stream_known(r.source, r.stream):
             return False
         self._time(log_ns, r.source, r.stamp)
         base = f"recognition/{r.source}/{r.stream}"
@@ -329,6 +359,40 @@ class RerunLogger:
         self._scalars(f"{base}/{r.primitive}", _own_timeline(r.source), r.stamp, log_ns, np.array([r.probability]))
         if self.threshold is not None:
             self._threshold_point(base, r.source, r.stamp, log_ns)
+
+    def log_recognition_batch(self, item: Decoded, log_ns: int) -> bool | None:
+        """A RecognitionBatch as the same lanes as its per-primitive results would draw: per
+        primitive, one row per frame at the frame's stamp, on ``recognition/{src}/{stream}/{primitive}``.
+
+        From a stream's first batch on, its per-primitive results are not drawn (the classifier
+        publishes both for the same frames while something subscribes to the per-primitive keys,
+        and puts the batch first). The batch is one sample, so its frames share its log time; on
+        ``wall_time`` they are spread back from it by their stamps' differences, at most to the
+        stream's previous batch, so a run of frames is a run of points, not one vertical stroke."""
+        b: RecognitionBatch = item.value
+        stream = (b.source, b.stream)
+        if not self._stream_known(*stream):
+            return False
+        self._batched.add(stream)
+        stamps = np.asarray(b.stamp, dtype=float)
+        probability = np.asarray(b.probability, dtype=float)  # (T, k)
+        back_ns = np.rint((stamps[-1] - stamps) * 1e9)
+        since = self._batch_wall.get(stream)
+        limit = max(0, log_ns - since) if since is not None else 0
+        walls = log_ns - np.clip(back_ns, 0, limit).astype(np.int64)
+        self._batch_wall[stream] = log_ns
+        self._time(log_ns, b.source, float(stamps[-1]))
+        base = f"recognition/{b.source}/{b.stream}"
+        timeline = _own_timeline(b.source)
+        names = list(self.primitives)
+        for j, primitive in enumerate(b.primitives):
+            path = f"{base}/{primitive}"
+            index = names.index(primitive) if primitive in self.primitives else len(names)
+            self._name_series(path, [primitive], [primitive_color(primitive, index)], 2.0)
+            self._scalar_rows(path, timeline, stamps, walls, probability[:, j:j + 1])
+        if self.threshold is not None:  # a constant: the ends of the run draw the same line as every 0.5 s
+            self._threshold_point(base, b.source, float(stamps[0]), int(walls[0]))
+            self._threshold_point(base, b.source, float(stamps[-1]), log_ns)
 
     def _threshold_point(self, base: str, src: str, stamp: float, log_ns: int) -> None:
         """The threshold as a line under the stream's results: a point at most every 0.5 s of its clock."""

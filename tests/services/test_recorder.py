@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from shared import ares, keys
 from shared.bus import client_config, open_session
 from shared.codec import JOINT_FRAME_ENCODING, JointState, decode_message, encode_joint_state, encode_message, json_encoding
-from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionResult, ServiceStats
+from shared.messages import ControllerEvent, DecisionEvent, ErrorReport, Prediction, RecognitionBatch, ServiceStats
 from shared.recording.records import RECORD_TYPES, schema_bytes
 from tests.conftest import wait_for
 from tests.shared.test_recording import ros2_decode
@@ -74,12 +74,18 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
                 "--stats-period-s", "0.1", "--chunk-seconds", "0.2", "--instance", "t1")
     block = zenoh.CongestionControl.BLOCK
     encodings = {keys.joint_states("ares"): JOINT_FRAME_ENCODING, keys.mocap_joint_states("cmu_02_05"): JOINT_FRAME_ENCODING,
-                 keys.events("ares"): json_encoding(ControllerEvent), keys.recognition("robot", "ares", "jab"):
-                 json_encoding(RecognitionResult), keys.recognition_events("robot", "ares", "jab"):
+                 keys.events("ares"): json_encoding(ControllerEvent), keys.recognition_batch("robot", "ares"):
+                 json_encoding(RecognitionBatch), keys.recognition_events("robot", "ares", "jab"):
                  json_encoding(DecisionEvent), keys.prediction("robot", "ares", "jab"): json_encoding(Prediction),
                  "robot/ares/errors": json_encoding(ErrorReport), "robot/ares/unheard_of": zenoh.Encoding.ZENOH_BYTES}
     pubs = {k: bus.declare_publisher(k, congestion_control=block, encoding=e) for k, e in encodings.items()}
     assert all(wait_subscribed(p) for p in pubs.values()), rec.output()
+    # by default the per-primitive results are not subscribed to (their batches are): a classifier
+    # with --per-primitive matched publishes none for the recorder
+    per_primitive = bus.declare_publisher(keys.recognition("robot", "ares", "jab"))
+    time.sleep(0.2)
+    assert not per_primitive.matching_status.matching
+    per_primitive.undeclare()
     token = bus.liveliness().declare_token("service/fake/one")
 
     n = 300
@@ -87,11 +93,13 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
         pubs[keys.joint_states("ares")].put(frame(i, inline=i == 0))
         if i % 3 == 0:
             pubs[keys.mocap_joint_states("cmu_02_05")].put(frame(i, inline=True))
-        if i % 10 == 0:
-            p = i / n
-            pubs[keys.recognition("robot", "ares", "jab")].put(encode_message(RecognitionResult(
-                source="robot", stream="ares", primitive="jab", seq=i, stamp=0.01 * i, probability=p,
-                log_likelihood_ratio=0.5, decision=p > 0.5, phase=p, n=2, frames=i)))
+        if i % 10 == 9:  # the classifier's combined results, a run of 10 frames
+            p = [[(i - k) / n] for k in range(9, -1, -1)]
+            pubs[keys.recognition_batch("robot", "ares")].put(encode_message(RecognitionBatch(
+                source="robot", stream="ares", instance="all", model="tracking", primitives=["jab"], counter=i // 10 + 1,
+                seq=list(range(i - 9, i + 1)), stamp=[0.01 * k for k in range(i - 9, i + 1)],
+                frames=list(range(i - 8, i + 2)), probability=p, log_likelihood_ratio=[[0.5]] * 10,
+                decision=[[q[0] > 0.5] for q in p], phase=p)))
     pubs[keys.events("ares")].put(encode_message(ControllerEvent(kind="started", id="j1", primitive="jab", sim_time=1.0)))
     pubs[keys.events("ares")].put(encode_message(ControllerEvent(kind="finished", id="j1", primitive="jab", sim_time=1.8)))
     pubs[keys.recognition_events("robot", "ares", "jab")].put(encode_message(DecisionEvent(
@@ -108,7 +116,7 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
     assert wait_for(lambda: stats.get("received") >= sent_good + 3, 20), stats.counters
     assert rec.alive()  # bad input did not stop it
     # mocap frames carry seq 0, 3, 6, … (2 missing before each); the robot's frames are gap-free.
-    # Results carry seq 0, 10, 20, … (the seq of the frame they classify): sparse by design, not losses
+    # batches are numbered by their counter, gap-free
     assert wait_for(lambda: stats.get("seq_gaps") == 2 * 99, 5), stats.counters
     time.sleep(0.3)
     assert stats.get("seq_gaps") == 2 * 99, stats.counters
@@ -119,7 +127,7 @@ def test_recording_of_real_publishers_reads_back_exactly(router, bus, spawn, tmp
     messages, meta = read_mcap(out)
     counts = Counter(ch.topic for _, ch, _ in messages)
     for key, expected in [(keys.joint_states("ares"), n), (keys.mocap_joint_states("cmu_02_05"), 100),
-                          (keys.recognition("robot", "ares", "jab"), 30), (keys.events("ares"), 2),
+                          (keys.recognition_batch("robot", "ares"), 30), (keys.events("ares"), 2),
                           (keys.recognition_events("robot", "ares", "jab"), 1), (keys.prediction("robot", "ares", "jab"), 1),
                           ("robot/ares/errors", 1), ("_raw/robot/ares/joint_states", 1), ("_raw/robot/ares/events", 1),
                           ("_raw/robot/ares/unheard_of", 1)]:
@@ -287,14 +295,15 @@ def test_hostile_times_seqs_and_layouts_cost_one_message_each(router, bus, spawn
                 "--no-liveliness", "--instance", "h1")
     block = zenoh.CongestionControl.BLOCK
     pubs = {k: bus.declare_publisher(k, congestion_control=block) for k in (
-        keys.events("ares"), keys.recognition("robot", "ares", "jab"), "robot/ares/errors", keys.joint_states("ares"),
+        keys.events("ares"), keys.recognition_batch("robot", "ares"), "robot/ares/errors", keys.joint_states("ares"),
         keys.mocap_joint_states("flood"))}
     assert all(wait_subscribed(p) for p in pubs.values()), rec.output()
     huge = {"sim_time": 1e300}
     pubs[keys.events("ares")].put(json.dumps({"kind": "started", "id": "x", "primitive": "jab", **huge}).encode())
-    pubs[keys.recognition("robot", "ares", "jab")].put(json.dumps({
-        "source": "robot", "stream": "ares", "primitive": "jab", "seq": 1, "stamp": 1e300, "probability": 0.5,
-        "log_likelihood_ratio": 0.0, "decision": False, "phase": 0.5, "n": 2, "frames": 1}).encode())
+    pubs[keys.recognition_batch("robot", "ares")].put(json.dumps({
+        "source": "robot", "stream": "ares", "instance": "all", "model": "tracking", "primitives": ["jab"], "counter": 1,
+        "seq": [1], "stamp": [1e300], "frames": [1], "probability": [[0.5]], "log_likelihood_ratio": [[0.0]],
+        "decision": [[False]], "phase": [[0.5]]}).encode())
     pubs["robot/ares/errors"].put(json.dumps({"service": "x", "code": "c", "detail": "d", "wall_time": 1e300}).encode())
     js = bytearray(frame(0, inline=True))
     js[16:24] = np.float64(1e300).tobytes()  # the stamp field of the header
@@ -332,7 +341,7 @@ def test_hostile_times_seqs_and_layouts_cost_one_message_each(router, bus, spawn
     assert rec.terminate() == 0
     messages, _ = read_mcap(out)
     raw = Counter((ch.topic, json.loads(m.data)["error"]) for _, ch, m in messages if ch.topic.startswith("_raw/"))
-    assert raw == {("_raw/robot/ares/events", "decode"): 1, ("_raw/recognition/robot/ares/jab", "decode"): 1,
+    assert raw == {("_raw/robot/ares/events", "decode"): 1, ("_raw/recognition/robot/ares", "decode"): 1,
                    ("_raw/robot/ares/errors", "decode"): 1, ("_raw/robot/ares/joint_states", "bad_time"): 1,
                    ("_raw/robot/ares/joint_states", "bad_seq"): 1}, raw
     robot = [m for _, ch, m in messages if ch.topic == keys.joint_states("ares")]

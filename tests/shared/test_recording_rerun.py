@@ -13,7 +13,7 @@ import pytest
 
 from shared import ares
 from shared.codec import JointState, encode_joint_state, encode_message
-from shared.messages import ControllerEvent, DecisionEvent, Prediction, RecognitionResult
+from shared.messages import ControllerEvent, DecisionEvent, Prediction, RecognitionBatch, RecognitionResult
 import rerun.blueprint as rrb
 
 from shared.recording.rerun_log import (LEGEND_ROOM_S, PLOT_WINDOW_S, TIMELINE, RerunLogger, blueprint,
@@ -30,6 +30,44 @@ def entity_paths(rrd: Path) -> set[str]:
     """Entity paths in an .rrd, from ``rerun rrd print`` (one line per chunk: '... - /path - ...')."""
     out = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True, check=True).stdout
     return {"/" + line.split(" - /")[1].split(" ")[0] for line in out.splitlines() if " - /" in line}
+
+
+def scalar_row_counts(rrd: Path) -> dict[str, int]:
+    """Scalar rows per entity path in an .rrd, from ``rerun rrd print`` (one line per chunk:
+    'Chunk(…) with N rows (…) - /path - data columns: [Scalars:scalars]')."""
+    out = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True, check=True).stdout
+    counts: dict[str, int] = {}
+    for line in out.splitlines():
+        if " - /" in line and "Scalars:scalars" in line:
+            path = "/" + line.split(" - /")[1].split(" ")[0]
+            counts[path] = counts.get(path, 0) + int(line.split(" with ")[1].split(" rows")[0])
+    return counts
+
+
+def scalar_rows(rrd: Path) -> dict[str, list[dict[str, str]]]:
+    """Every scalar row in an .rrd by entity path, from ``rerun rrd print -vvv`` (its tables: one
+    dict per row, column name -> cell text), in the order the chunks were written."""
+    out = subprocess.run([str(RERUN), "rrd", "print", "-vvv", str(rrd)], capture_output=True, text=True,
+                         check=True).stdout
+    rows: dict[str, list[dict[str, str]]] = {}
+    for chunk in out.split("\nChunk(")[1:]:
+        if "Scalars:scalars" not in chunk:
+            continue
+        path = "/" + chunk.split("\n", 1)[0].split(" - /")[1].split(" ")[0]
+        lines = [line.split("│")[2] for line in chunk.splitlines() if line.startswith("│ │ ") and line.count("│") >= 4]
+        names = [c.strip() for c in next(line for line in lines if "RowId" in line).split("┆")]
+        for line in lines:
+            if line.strip().startswith("row_"):
+                rows.setdefault(path, []).append(dict(zip(names, (c.strip() for c in line.split("┆")))))
+    return rows
+
+
+def duration_s(iso: str) -> float:
+    """Seconds of a short ISO 8601 duration as ``rerun rrd print`` shows it ('P0D', 'PT0.05S')."""
+    if iso == "P0D":
+        return 0.0
+    assert iso.startswith("PT") and iso.endswith("S"), iso
+    return float(iso[2:-1])
 
 
 def views(container) -> list:
@@ -160,6 +198,57 @@ def test_rrd_holds_the_expected_entities(tmp_path):
     assert len(shapes) >= 6, len(shapes)  # boxes, capsules, ellipsoids of both figures
     assert all(f"index_name: {TIMELINE}" in c for c in shapes), [c.split("\n", 1)[0] for c in shapes
                                                                 if f"index_name: {TIMELINE}" not in c]
+
+
+def batch(stream: str, counter: int, stamps: list[float], probability: list[list[float]]) -> RecognitionBatch:
+    t = len(stamps)
+    return RecognitionBatch(source="mocap", stream=stream, instance="all", model="tracking", primitives=["jab", "hook"],
+                            counter=counter, seq=[round(100 * s) for s in stamps], stamp=stamps,
+                            frames=[round(100 * s) + 1 for s in stamps], probability=probability,
+                            log_likelihood_ratio=[[0.0, 0.0]] * t, decision=[[p[0] > 0.5, p[1] > 0.5] for p in probability],
+                            phase=[[0.5, 0.5]] * t)
+
+
+def test_a_batch_draws_each_primitives_lane_and_the_streams_results_are_then_not_drawn_again(tmp_path):
+    """A RecognitionBatch of T frames x 2 primitives: the same lanes (and threshold) as per-primitive
+    results, one row per frame, in a few send_columns calls; per-primitive results of a stream whose
+    batches are drawn are skipped (the classifier publishes both while something subscribes to the
+    per-primitive keys), those of a stream without batches are drawn."""
+    rrd = tmp_path / "b.rrd"
+    rec = open_recording(rrd=str(rrd))
+    logger = RerunLogger(rec, primitives={"jab": ["r_elbow_z"], "hook": ["r_shoulder_y"]})
+    dec = Decoder()
+    now = time.time_ns()
+    first = [[0.1 * i, 1 - 0.1 * i] for i in range(5)]
+    second = [[0.9, 0.05], [0.95, 0.02], [0.97, 0.01]]
+    logger.log(dec.decode("recognition/mocap/s", encode_message(batch("s", 1, [0.01 * i for i in range(5)], first)), now),
+               now)
+    logged = logger.logged
+    for i, (p_jab, _) in enumerate(first):  # the same frames' per-primitive results: already drawn
+        res = RecognitionResult(source="mocap", stream="s", primitive="jab", seq=i, stamp=0.01 * i, probability=p_jab,
+                                log_likelihood_ratio=0.0, decision=False, phase=0.5, n=1, frames=i + 1)
+        logger.log(dec.decode("recognition/mocap/s/jab", encode_message(res), now), now)
+        other = res.model_copy(update={"stream": "alone"})  # a stream with no batch: its results are drawn
+        logger.log(dec.decode("recognition/mocap/alone/jab", encode_message(other), now), now)
+    assert logger.logged == logged + 5
+    later = now + 20_000_000  # the next batch 20 ms later, its frames 10 ms apart
+    logger.log(dec.decode("recognition/mocap/s", encode_message(batch("s", 2, [0.05, 0.06, 0.07], second)), later), later)
+    logger.flush(force=True)
+    rec.flush()
+    rec.disconnect()
+    rows = scalar_rows(rrd)
+    for j, primitive in enumerate(("jab", "hook")):
+        got = rows[f"/recognition/mocap/s/{primitive}"]
+        assert [float(r["Scalars:scalars"].strip("[]")) for r in got] == [p[j] for p in first + second]
+        assert [duration_s(r["source_time"]) for r in got] == pytest.approx([0.01 * i for i in range(8)], abs=1e-9)
+        walls = [np.datetime64(r["wall_time"]).astype("datetime64[ns]").astype(np.int64) for r in got]
+        # the first batch's frames at its log time (nothing before it), the second's spread back over
+        # the 20 ms since the first, by their stamps' 10 ms differences
+        assert walls[:5] == [now] * 5 and walls[5:] == [now, now + 10_000_000, later], walls
+    assert len(rows["/recognition/mocap/alone/jab"]) == 5
+    assert scalar_row_counts(rrd)["/recognition/mocap/s/jab"] == 8
+    assert {"/recognition/mocap/s/threshold", "/recognition/mocap/alone/threshold"} <= set(rows)
+    assert ("mocap", "s") in logger.streams and ("mocap", "alone") in logger.streams
 
 
 def test_prediction_is_drawn_beside_the_observed_effector_path(tmp_path):
