@@ -64,7 +64,7 @@ from shared import ares, keys  # noqa: E402
 from shared.codec import JointCommand, JointState, encode_joint_command, encode_joint_state, encode_message  # noqa: E402
 from shared.control.client import perform  # noqa: E402
 from shared.messages import (ControllerEvent, DecisionEvent, ErrorReport, PerformRequest, Prediction,  # noqa: E402
-                             RecognitionResult, ServiceStats)
+                             RecognitionBatch, RecognitionResult, ServiceStats)
 
 GOOD_FRAMES = 120  # the good stream after the fuzzing (good_stream)
 HOSTILE_FLOATS = [1e300, -1e300, float("nan"), float("inf"), -float("inf"), -1.0, 2.0**64, 5e-324, 0.0]
@@ -160,6 +160,11 @@ def templates() -> dict[str, tuple[str, bytes, str]]:
         "events": (keys.events("ares"), encode_message(ControllerEvent(kind="started", id="f", primitive="jab",
                                                                        sim_time=0.5)), "json"),
         "recognition": (keys.recognition("mocap", "fuzz", "jab"), encode_message(result), "json"),
+        "recognition_batch": (keys.recognition_batch("mocap", "fuzz"), encode_message(RecognitionBatch(
+            source="mocap", stream="fuzz", instance="f", model="tracking", primitives=["jab", "hook"], counter=1,
+            seq=[1, 2], stamp=[0.5, 0.51], frames=[1, 2], probability=[[0.5, 0.1], [0.6, 0.1]],
+            log_likelihood_ratio=[[0.5, -1.0], [0.6, -1.0]], decision=[[False, False], [True, False]],
+            phase=[[0.5, 0.1], [0.55, 0.1]])), "json"),
         "decision": (keys.recognition_events("mocap", "fuzz", "jab"), encode_message(DecisionEvent(
             source="mocap", stream="fuzz", primitive="jab", seq=1, stamp=0.5, decision=True, probability=0.5)), "json"),
         "prediction": (keys.prediction("mocap", "fuzz", "jab"), encode_message(Prediction(
@@ -177,7 +182,7 @@ def fuzz(session, n: int, seed: int) -> tuple[Counter, int, float]:
     mut = Mutator(seed)
     tmpl = templates()
     kinds = list(tmpl) + ["new_layout"]
-    weights = np.array([3, 1, 3, 3, 0.3, 1, 1, 1, 1, 1, 1, 1.5])  # the hot paths more often
+    weights = np.array([3, 1, 3, 3, 0.3, 1, 1, 1, 1, 1, 1, 1, 1.5])  # the hot paths more often
     weights /= weights.sum()
     block = zenoh.CongestionControl.BLOCK
     pubs = {kind: session.declare_publisher(key, congestion_control=block)

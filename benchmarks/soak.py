@@ -7,7 +7,9 @@ frames and the results the five classifiers publish for them (one frame: 1 + 5 m
 mocap streams at ``--rate-hz`` 120 (3,220 frames/s, ≈ 19,300 recorder messages/s), and a perform
 request every 2 s. The mocap streams come from a separate generator process (a jab exemplar,
 looped, paced from one absolute start, congestion control DROP as a real replayer: what the bus
-drops shows up as sequence gaps). The recorder writes MCAP rotated every 30 s; closed parts are
+drops shows up as sequence gaps). The recorder records every key (``keys.SYSTEM_KEYS``, with
+``recognition/**``: so the classifiers publish their per-primitive results, which its default keys
+leave out) and writes MCAP rotated every 30 s; closed parts are
 deleted as it goes (a 10-minute soak would otherwise fill the disk).
 
 Keys of the JSON object (the last line printed):
@@ -162,7 +164,9 @@ def main() -> int:
     gaps = Gaps()
     performs = {"sent": 0, "finished": 0, "other": 0}
     samples: list[tuple[float, dict[str, float]]] = []
-    recorder_args = ("--rotate-seconds", "30", "--mcap", str(out / "soak-{time}.mcap"))
+    # every key, the per-primitive results too (not the recorder's default): the rated load is
+    # 1 + 5 messages per frame, and the recorder's offered count below is frames + results_published
+    recorder_args = ("--rotate-seconds", "30", "--mcap", str(out / "soak-{time}.mcap"), "--keys", *keys.SYSTEM_KEYS)
     with running_stack(out, PRIMITIVES, recorder_args=recorder_args,
                        results_key="recognition/robot/ares/*") as (stack, probe):
         session = stack.session

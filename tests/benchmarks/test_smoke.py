@@ -39,8 +39,9 @@ def reject_constant(name: str):
 
 
 def test_every_benchmark_is_covered():
-    assert set(BENCHMARKS) == {"classifier_service", "controller", "core", "fit_regularization", "fuzz", "mocap",
-                               "prediction", "recognition", "recorder", "simulator", "soak"}
+    assert set(BENCHMARKS) == {"classifier_service", "classifier_with_recorder", "controller", "core",
+                               "fit_regularization", "fuzz", "mocap", "prediction", "recognition", "recorder",
+                               "simulator", "soak"}
 
 
 # Shorter still than --quick where a benchmark's length is a flag: the smoke test checks that the
