@@ -67,6 +67,32 @@ def test_demo_runs_every_service_and_stops_them_cleanly(demo):
     assert (demo["_out"] / "demo.mcap").stat().st_size > 10_000
 
 
+def test_the_recordings_hold_the_batches_not_the_per_primitive_results_and_rerun_draws_them(demo):
+    """The recorder's default keys: the classifier's combined results and decision events, no
+    per-primitive result (so the classifier published none); the .rrd's lanes come from the batches."""
+    from mcap.reader import make_reader
+
+    from shared.codec import decode_message
+    from shared.messages import RecognitionBatch
+    from tests.shared.test_recording_rerun import scalar_row_counts
+
+    with open(demo["_out"] / "demo.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        topics = {ch.topic for ch in reader.get_summary().channels.values()}
+        batches = [decode_message(RecognitionBatch, m.data)
+                   for _, _, m in reader.iter_messages(topics=["recognition/robot/ares"])]
+    recognition = {t for t in topics if t.startswith("recognition/")}
+    assert {"recognition/robot/ares", "recognition/robot/ares/jab/events"} <= recognition, recognition
+    assert all(len(t.split("/")) == 3 or t.endswith("/events") for t in recognition), recognition
+    frames = {p: 0 for p in PRIMITIVES}
+    for b in batches:
+        for p in b.primitives:
+            frames[p] += len(b.seq)
+    assert all(n >= demo["robot"]["frames_heard"] for n in frames.values()), (frames, demo["robot"])
+    rows = scalar_row_counts(demo["_out"] / "demo.rrd")
+    assert {p: rows.get(f"/recognition/robot/ares/{p}") for p in PRIMITIVES} == frames, rows
+
+
 def test_every_frame_is_classified_for_every_primitive(demo):
     robot = demo["robot"]
     # at 100 Hz: five movements (2.4 s in all), five 0.5 s rests, four returns to the guard of
