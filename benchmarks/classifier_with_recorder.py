@@ -13,7 +13,7 @@ the classifier process's CPU time (user + system, psutil) over a window of ``--w
 
 Keys of the JSON object (the last line printed):
 
-* ``benchmark``: "classifier_with_recorder"; ``quick``: true for ``--quick`` (2 s windows, one round).
+* ``benchmark``: "classifier_with_recorder"; ``quick``: true for ``--quick`` (1 s windows, one round).
 * ``rate_hz``: the frame rate asked for; ``window_s``, ``rounds``: as run.
 * ``phases``: per phase (``none``: no recorder; ``default``: the recorder's default keys; ``all``:
   the default keys with ``recognition/**`` in place of the batches and events), summed over its
@@ -144,7 +144,7 @@ def main() -> int:
     parser.add_argument("--warmup-s", type=float, default=2.0)
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
-    window, rounds, warmup = (2.0, 1, 1.0) if args.quick else (args.window_s, args.rounds, args.warmup_s)
+    window, rounds, warmup = (1.0, 1, 0.5) if args.quick else (args.window_s, args.rounds, args.warmup_s)
     out = Path(tempfile.mkdtemp(prefix="ares-bench-clsrec-"))
     totals = {p: {"cpu_s": 0.0, "recorder_cpu_s": 0.0, "wall_s": 0.0, "frames": 0, "results": 0, "batches": 0, "recorder_received": 0,
                   "latency": []}
