@@ -11,7 +11,6 @@ import threading
 from collections import Counter
 
 import pytest
-import zenoh
 
 from services.classifier.main import ClassifierConfig, ClassifierService
 from services.classifier.vocabulary import Vocabulary
