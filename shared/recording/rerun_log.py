@@ -265,31 +265,33 @@ class RerunLogger:
                      Prediction: self.log_prediction, JointState: self.log_joint_state}
 
     # ------------------------------------------------------------------ plumbing
-    def _scalars(self, path: str, timeline: str, t: float, wall_ns: int, values: np.ndarray) -> None:
+    def _series_for(self, path: str, timeline: str) -> _Series | None:
+        """The pending rows of a scalar entity (None past MAX_SERIES: names on the bus are untrusted,
+        memory stays bounded); rows of another timeline already waiting go out first."""
         series = self._series.get(path)
         if series is None:
-            if len(self._series) >= MAX_SERIES:  # names on the bus are untrusted: bounded memory
+            if len(self._series) >= MAX_SERIES:
                 self.skipped += 1
-                return
+                return None
             series = self._series[path] = _Series(timeline)
         elif series.timeline != timeline:
             series.send(self.rec, path)
             series.timeline = timeline
+        return series
+
+    def _scalars(self, path: str, timeline: str, t: float, wall_ns: int, values: np.ndarray) -> None:
+        series = self._series_for(path, timeline)
+        if series is None:
+            return
         series.add(t, wall_ns, values)
         if len(series.rows) >= self.batch_rows:
             series.send(self.rec, path)
 
     def _scalar_rows(self, path: str, timeline: str, times: np.ndarray, walls: np.ndarray, values: np.ndarray) -> None:
         """:meth:`_scalars` for a run of rows (a RecognitionBatch's frames) at once."""
-        series = self._series.get(path)
+        series = self._series_for(path, timeline)
         if series is None:
-            if len(self._series) >= MAX_SERIES:
-                self.skipped += 1
-                return
-            series = self._series[path] = _Series(timeline)
-        elif series.timeline != timeline:
-            series.send(self.rec, path)
-            series.timeline = timeline
+            return
         series.add_block(times, walls, values)
         if len(series.rows) >= self.batch_rows:
             series.send(self.rec, path)
