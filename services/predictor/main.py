@@ -1,7 +1,8 @@
 """``ares predict``: predict the rest of every recognized movement on the bus.
 
-Subscribes to joint streams (default ``*/*/joint_states``) and to the classifiers' results for its
-primitives (``recognition/*/*/{primitive}``). When a primitive is recognized on a stream and its
+Subscribes to joint streams (default ``*/*/joint_states``) and to the classifiers' combined results
+(``recognition/*/*``, RecognitionBatch; not the per-primitive keys, so that it does not make every
+classifier publish those too). When a primitive is recognized on a stream and its
 DOFs start moving, it fits mixing parameters, start and duration to the frames seen so far on
 every new frame (least squares against the interpolator's output, warm-started, bounded
 iterations; :mod:`shared.prediction`) and publishes a Prediction on
@@ -32,7 +33,7 @@ from shared import ares, keys
 from shared.codec import CodecError, decode_message, encode_message, json_encoding
 from shared.config import ConfigError, ServiceConfig, load_config
 from shared.control.posture import DEFAULT_GUARD_PATH, Posture, PostureFileError
-from shared.messages import Prediction, RecognitionResult
+from shared.messages import Prediction, RecognitionBatch
 from shared.prediction.model import FitSettings, MovementModel
 from shared.prediction.tracker import Predictor, TrackSettings
 from shared.primitive import Primitive, PrimitiveFileError, resolve_primitive
@@ -133,9 +134,7 @@ class PredictorService(Service):
     def start(self) -> None:
         for key in self.cfg.subscribe:
             self._subs.append(self.session.declare_subscriber(key, self._on_frame))
-        for primitive in self.predictor.primitives:
-            self._subs.append(self.session.declare_subscriber(f"recognition/*/*/{keys.chunk(primitive)}",
-                                                              self._on_result))
+        self._subs.append(self.session.declare_subscriber(keys.ALL_RECOGNITION_BATCHES, self._on_result))
         self._worker.start()
         self.log.info("predicting %s on %s", ", ".join(self.predictor.primitives), ", ".join(self.cfg.subscribe))
 
@@ -172,14 +171,18 @@ class PredictorService(Service):
         if kind == _RESULT:
             self.counters["results_in"] += 1
             try:
-                result = decode_message(RecognitionResult, payload)
+                batch = decode_message(RecognitionBatch, payload)
             except CodecError as exc:
                 self.report_error("decode", str(exc), key)
                 return
-            # A recognizer that estimates the mixing parameters may add them to its result one day.
-            mixing = getattr(result, "mixing", None)
-            self.predictor.on_recognition(result.source, result.stream, result.primitive, result.stamp,
-                                          result.decision, result.phase, None if mixing is None else np.asarray(mixing))
+            # Only yes-decisions matter (they start a track); the tracking model's mixing estimate
+            # warm-starts the fit.
+            for j, primitive in enumerate(batch.primitives):
+                for i, row in enumerate(batch.decision):
+                    if row[j]:
+                        mixing = batch.mixing[i][j] if batch.mixing is not None else None
+                        self.predictor.on_recognition(batch.source, batch.stream, primitive, batch.stamp[i], True,
+                                                      batch.phase[i][j], None if mixing is None else np.asarray(mixing))
             return
         self.counters["frames_in"] += 1
         try:

@@ -192,7 +192,7 @@ def test_a_human_punch_is_performed_back_with_the_robots_punch(stack):
 def test_bad_input_is_reported_and_the_services_keep_running(stack):
     pub = stack.session.declare_publisher("mocap/bad/joint_states")
     pub.put(b"\x00garbage")
-    stack.session.declare_publisher("recognition/mocap/bad/jab").put(b'{"not": "a result"}')
+    stack.session.declare_publisher("recognition/mocap/bad").put(b'{"not": "a result"}')
     stack.session.declare_publisher("prediction/mocap/copy/jab").put(b"not json")
 
     def reported(service: str, code: str) -> bool:
