@@ -119,10 +119,15 @@ def frame_path(svc: ClassifierService, samples: list, repeat: int) -> dict:
         seqs = [np.array([s], dtype=np.int64) for s, _, _ in decoded]
         stamps = [np.array([t]) for _, t, _ in decoded]
 
+        one = getattr(svc, "_publish_one", None)  # the one-frame path where the service has it
+
         def publish() -> None:
             for i, res in enumerate(results):
                 state.frames = i + 1
-                svc._publish(key, state, seqs[i], stamps[i], res)
+                if one is None:
+                    svc._publish(key, state, seqs[i], stamps[i], res)
+                else:
+                    one(key, state, decoded[i][0], decoded[i][1], res)
         out["publish"].append(cpu_ns(publish) / n / 1e3)
     return {k: round(float(np.median(v)), 2) for k, v in out.items()}
 
