@@ -142,13 +142,42 @@ def _uniform(mat: np.ndarray, off: int) -> bool:
                 and (mat[1:, _HDR:off] == first[_HDR:off]).all())
 
 
-def decode_single(payload: bytes, mapper: LayoutMapper) -> tuple[int, float, np.ndarray]:
+class HeaderCache:
+    """A stream's last fast-path frame header, for :func:`decode_single`: a frame whose size and
+    layout-defining bytes (those :func:`_uniform` compares: 0:8, the layout id 24:32, the names
+    after the fixed header) equal it has the same :func:`~shared.codec.frame_offsets` (which reads
+    nothing else), so they are not parsed again. One per stream: streams differ in their names."""
+
+    __slots__ = ("size", "fixed", "lid_bytes", "names", "offsets")
+
+    def __init__(self) -> None:
+        self.size = -1
+        self.fixed = self.lid_bytes = self.names = b""
+        self.offsets: tuple[int, int, int, int, int] = (0, 0, 0, 0, 0)
+
+    def offsets_of(self, payload: bytes) -> tuple[int, int, int, int, int]:
+        """frame_offsets(payload), remembered; raises CodecError like it."""
+        off = self.offsets[3]
+        if (len(payload) == self.size and payload[0:8] == self.fixed and payload[24:32] == self.lid_bytes
+                and payload[_HDR:off] == self.names):
+            return self.offsets
+        offsets = frame_offsets(payload)
+        lid, flags, n, off, need = offsets
+        if not flags & FLAG_NAMES and need == len(payload):  # only the fast path's headers are remembered
+            self.size, self.fixed, self.lid_bytes = len(payload), payload[0:8], payload[24:32]
+            self.names, self.offsets = payload[_HDR:off], offsets
+        return offsets
+
+
+def decode_single(payload: bytes, mapper: LayoutMapper,
+                  cache: HeaderCache | None = None) -> tuple[int, float, np.ndarray]:
     """One frame -> (seq, stamp, (j,) positions); raises CodecError (code via :func:`error_code`).
 
     The per-frame twin of :func:`decode_block`, for streams that deliver a frame at a time:
-    a few microseconds instead of the block path's fixed numpy overhead.
+    a few microseconds instead of the block path's fixed numpy overhead. ``cache`` (one per
+    stream) skips parsing a header like the stream's last one.
     """
-    lid, flags, n, off, need = frame_offsets(payload)
+    lid, flags, n, off, need = frame_offsets(payload) if cache is None else cache.offsets_of(payload)
     if flags & FLAG_NAMES or need != len(payload):
         return _decode_one(payload, mapper)
     plan = mapper.plan(lid)
@@ -470,6 +499,29 @@ class BatchEncoder:
                 body["duration_s"] = _nullable(d.tolist(), np.isfinite(d).tolist())
             out.append((self._head + to_json(body)[1:]).encode())
         return out
+
+    def encode_one(self, seq: int, stamp: float, frame: int, probability: list, log_likelihood_ratio: list,
+                   decision: list, phase: list, mixing: list | None = None, duration: list | None = None) -> bytes:
+        """:meth:`encode` of one frame from Python lists (the same bytes; tested): ``probability``,
+        ``log_likelihood_ratio``, ``decision``, ``phase`` (k,), ``mixing`` (k, ≥ S), ``duration`` (k,),
+        NaN where no estimate. The 1 kHz path: no numpy call per message."""
+        self.counter += 1
+        body = {"counter": self.counter, "seq": [seq], "stamp": [stamp], "frames": [frame],
+                "probability": [probability], "log_likelihood_ratio": [log_likelihood_ratio], "decision": [decision],
+                "phase": [phase]}
+        isfinite = math.isfinite
+        if mixing is not None:
+            sizes = self.adverbs or (len(mixing[0]),) * len(mixing)
+            rows = [row[:s] for row, s in zip(mixing, sizes)]
+            ok = [all(map(isfinite, row)) for row in rows]
+            if duration is not None:
+                ok = [a and isfinite(d) for a, d in zip(ok, duration)]
+            body["mixing"] = [[r if a else None for r, a in zip(rows, ok)]]
+            if duration is not None:
+                body["duration_s"] = [[d if a else None for d, a in zip(duration, ok)]]
+        elif duration is not None:
+            body["duration_s"] = [[d if isfinite(d) else None for d in duration]]
+        return (self._head + to_json(body)[1:]).encode()
 
     def _mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, list]:
         """Each primitive's mixing rows (its own adverb count) and where it has an estimate at all."""

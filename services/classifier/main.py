@@ -45,7 +45,7 @@ from shared.service import Service
 from shared.codec import CodecError, json_encoding
 from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
 from shared.recognition.recognizer import DEFAULT_MODEL, MODELS
-from shared.streams import (BatchEncoder, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance,
+from shared.streams import (BatchEncoder, HeaderCache, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance,
                             decode_block, decode_single, error_code, split_segments)
 from services.classifier.vocabulary import Combined, Vocabulary
 
@@ -199,6 +199,7 @@ class Outputs:
     decision: np.ndarray  # (K,) each primitive's last decision
     wanted: list[bool]  # (K,) whether a subscriber matches each primitive's results key (kept by listeners)
     listeners: list = field(default_factory=list)
+    last_decision: list[bool] = field(default_factory=list)  # ``decision`` as a list (the one-frame path)
 
     def watch_matching(self) -> None:
         """Keep ``wanted`` current from each results publisher's matching listener (no cost per frame)."""
@@ -365,7 +366,9 @@ class ClassifierService(Service):
             events=[None] * len(self.primitives),
             events_keys=[k + "/events" for k in result_keys],
             decision=np.zeros(len(self.primitives), dtype=bool),
-            wanted=[True] * len(self.primitives))
+            wanted=[True] * len(self.primitives),
+            last_decision=[False] * len(self.primitives))
+        state.extra["header"] = HeaderCache()
         if not self._always:
             state.extra["out"].watch_matching()
         self.log.info("new stream %s/%s", source, stream)
@@ -406,7 +409,7 @@ class ClassifierService(Service):
     def _one_frame(self, key: str, state: StreamState, payload: bytes) -> None:
         """Per-frame path (a frame or two at a time: low rates, many streams): decode, push, publish."""
         try:
-            seq, stamp, q = decode_single(payload, self.mapper)
+            seq, stamp, q = decode_single(payload, self.mapper, state.extra["header"])
         except CodecError as exc:
             self.counters["frames_rejected"] += 1
             self.report_error(error_code(exc), str(exc), key)
@@ -423,7 +426,26 @@ class ClassifierService(Service):
         state.last_seq, state.last_stamp = seq, stamp
         state.frames += 1
         self.counters["frames_classified"] += 1
-        self._publish(key, state, np.array([seq], dtype=np.int64), np.array([stamp]), res)
+        self._publish_one(key, state, seq, stamp, res)
+
+    def _publish_one(self, key: str, state: StreamState, seq: int, stamp: float, res: Combined) -> None:
+        """:meth:`_publish` of one frame in its common case (finite results, no decision changed, every
+        frame published, no per-primitive subscriber): the combined message from Python lists, no numpy
+        call. Anything else goes through :meth:`_publish` (the same messages; tested)."""
+        out: Outputs = state.extra["out"]
+        probability = res.probability[0].tolist()
+        llr, phase = res.log_likelihood_ratio[0].tolist(), res.phase[0].tolist()
+        decision = res.decision[0].tolist()
+        if (not math.isfinite(sum(probability) + sum(llr) + sum(phase)) or decision != out.last_decision
+                or self.cfg.publish_every != 1 or True in out.wanted):
+            self._publish(key, state, np.array([seq], dtype=np.int64), np.array([stamp]), res)
+            return
+        if max(probability) > 1.0:
+            probability = [min(p, 1.0) for p in probability]  # rounding never leaves [0, 1] in a message
+        out.combined.put(out.batch.encode_one(seq, stamp, state.frames, probability, llr, decision, phase,
+                                              None if res.mixing is None else res.mixing[0].tolist(),
+                                              None if res.duration is None else res.duration[0].tolist()))
+        self.counters["batches_published"] += 1
 
     def _block(self, key: str, state: StreamState, payloads: list[bytes]) -> None:
         """Block path (many frames of one stream in a batch): vectorized decode, one batch call per recognizer."""
@@ -474,6 +496,7 @@ class ClassifierService(Service):
             changed[0] = decision[0] != out.decision
             np.not_equal(decision[1:], decision[:-1], out=changed[1:])
         out.decision[:] = decision[-1]
+        out.last_decision = out.decision.tolist()
         frames = np.arange(first_frame, first_frame + count)
         every = self.cfg.publish_every
         on_schedule = None if every == 1 else frames % every == 0
