@@ -448,6 +448,18 @@ def to_json(value: object) -> str:
     return "".join(_C_JSON(value, 0))
 
 
+def _sparse(values: np.ndarray, ok: np.ndarray) -> list:
+    """``values`` (T, k[, S]) as lists [frame][primitive] with None where ``ok`` (T, k) is False:
+    :func:`_nullable` of ``values.tolist()``, converting only the entries kept (most primitives have
+    no estimate at most frames)."""
+    rows = [[None] * ok.shape[1] for _ in range(ok.shape[0])]
+    where_i, where_j = np.nonzero(ok)
+    if where_i.size:
+        for i, j, v in zip(where_i.tolist(), where_j.tolist(), values[where_i, where_j].tolist()):
+            rows[i][j] = v
+    return rows
+
+
 def _nullable(rows: list, finite: list) -> list:
     """``rows`` [frame][primitive] with None where ``finite`` [frame][primitive] is False."""
     return [[v if ok else None for v, ok in zip(r, f)] for r, f in zip(rows, finite)]
@@ -489,14 +501,22 @@ class BatchEncoder:
                     "frames": frames[a:b].tolist(), "probability": probability[a:b].tolist(),
                     "log_likelihood_ratio": log_likelihood_ratio[a:b].tolist(), "decision": decision[a:b].tolist(),
                     "phase": phase[a:b].tolist()}
-            if mixing is not None:
-                mix, ok = self._mixing(mixing[a:b], None if duration is None else duration[a:b])
-                body["mixing"] = _nullable(mix, ok)
+            if mixing is not None and self._uniform:
+                m = mixing[a:b, :, :(self.adverbs or (mixing.shape[2],))[0]]
+                ok = np.isfinite(m).all(axis=2)
                 if duration is not None:
-                    body["duration_s"] = _nullable(duration[a:b].tolist(), ok)
+                    ok &= np.isfinite(duration[a:b])
+                body["mixing"] = _sparse(m, ok)
+                if duration is not None:
+                    body["duration_s"] = _sparse(duration[a:b], ok)
+            elif mixing is not None:
+                mix, ok = self._mixing(mixing[a:b], None if duration is None else duration[a:b])
+                body["mixing"] = _nullable(mix, ok.tolist())
+                if duration is not None:
+                    body["duration_s"] = _nullable(duration[a:b].tolist(), ok.tolist())
             elif duration is not None:
                 d = duration[a:b]
-                body["duration_s"] = _nullable(d.tolist(), np.isfinite(d).tolist())
+                body["duration_s"] = _sparse(d, np.isfinite(d))
             out.append((self._head + to_json(body)[1:]).encode())
         return out
 
@@ -523,7 +543,7 @@ class BatchEncoder:
             body["duration_s"] = [[d if isfinite(d) else None for d in duration]]
         return (self._head + to_json(body)[1:]).encode()
 
-    def _mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, list]:
+    def _mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, np.ndarray]:
         """Each primitive's mixing rows (its own adverb count) and where it has an estimate at all."""
         sizes = self.adverbs or (mixing.shape[2],) * mixing.shape[1]
         if self._uniform:
@@ -536,4 +556,4 @@ class BatchEncoder:
             rows = [list(r) for r in zip(*(c.tolist() for c in cols))]
         if duration is not None:
             ok &= np.isfinite(duration)
-        return rows, ok.tolist()
+        return rows, ok

@@ -46,6 +46,36 @@ def test_encode_one_gives_the_bytes_of_encode(adverbs, estimates):
         assert [got] == want and a.counter == b.counter == trial + 1
 
 
+@pytest.mark.parametrize("adverbs", [None, (3, 3, 3), (2, 3, 1)])
+@pytest.mark.parametrize("estimates", ["mixing", "duration_only"])
+def test_encode_nulls_exactly_the_estimates_that_are_not_finite(adverbs, estimates):
+    import json
+
+    T, k, smax = 9, 3, 3
+    enc = BatchEncoder("mocap", "s", "inst", "tracking", ("jab", "hook", "elbow"), adverbs)
+    mixing = RNG.normal(0, 1, (T, k, smax))
+    mixing[RNG.uniform(0, 1, mixing.shape) < 0.2] = np.nan
+    mixing[2] = np.nan  # a frame without any estimate
+    duration = RNG.uniform(0.2, 2, (T, k))
+    duration[RNG.uniform(0, 1, duration.shape) < 0.2] = np.nan
+    zeros = np.zeros((T, k))
+    mix = mixing if estimates == "mixing" else None
+    (msg,) = enc.encode(np.arange(T), np.arange(T) * 0.01, np.arange(1, T + 1), zeros, zeros, zeros > 0, zeros, mix,
+                        duration)
+    body = json.loads(msg)
+    sizes = adverbs or (smax,) * k
+    for i in range(T):
+        for j in range(k):
+            d = duration[i, j]
+            if mix is None:
+                assert body["duration_s"][i][j] == (float(d) if np.isfinite(d) else None)
+                continue
+            row = mixing[i, j, :sizes[j]]
+            ok = bool(np.isfinite(row).all() and np.isfinite(d))
+            assert body["mixing"][i][j] == (row.tolist() if ok else None)
+            assert body["duration_s"][i][j] == (float(d) if ok else None)
+
+
 def _verdict(payload: bytes, mapper: LayoutMapper, cache: HeaderCache | None):
     try:
         seq, stamp, q = decode_single(payload, mapper, cache)
