@@ -194,10 +194,12 @@ class FrameResult(NamedTuple):
 class TrackingStream:
     """One stream's filter state (one buffer pair per filter) and its last frame's output."""
 
-    __slots__ = ("sf", "si", "owner", "out", "decision")
+    __slots__ = ("sf", "si", "owner", "out", "decision", "row", "flag")
 
     def __init__(self, filters: Sequence[PackedFilter], owner: int) -> None:
         self.owner = owner
+        self.row: FrameResult | None = None  # push()'s views of out[0], made once (the buffer is reused)
+        self.flag: np.ndarray | None = None  # the decision column of out[0]
         self.sf = [np.zeros(f.layout["size"]) for f in filters]
         self.si = [np.zeros(1, dtype=np.int64) for _ in filters]
         self.out = [np.zeros(len(f.primitives) * (K.OUT_FIXED + int(f.ipar[K.I_SMAX]))) for f in filters]
@@ -337,10 +339,14 @@ class TrackingRecognizer:
             if status is not None and status != 0:
                 self._raise(status, frame, time, state)
             if status == 0:
-                o = state.out[0].reshape(self._k, self._width)
-                np.greater(o[:, K.O_DECISION], 0.5, out=state.decision)
-                return FrameResult(o[:, K.O_PROB], o[:, K.O_LLR], state.decision, o[:, K.O_PHASE],
-                                   o[:, K.O_DURATION], o[:, K.OUT_FIXED:])
+                row = state.row
+                if row is None:
+                    o = state.out[0].reshape(self._k, self._width)
+                    state.flag = o[:, K.O_DECISION]
+                    row = state.row = FrameResult(o[:, K.O_PROB], o[:, K.O_LLR], state.decision, o[:, K.O_PHASE],
+                                                  o[:, K.O_DURATION], o[:, K.OUT_FIXED:])
+                np.greater(state.flag, 0.5, out=state.decision)
+                return row
         return self._push_checked(state, frame, time)
 
     def _raise(self, status: int, frame: np.ndarray, time: float, state: TrackingStream) -> None:
