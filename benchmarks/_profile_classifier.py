@@ -175,7 +175,7 @@ def thread_cpu(pid: int) -> dict[str, float]:
             name = Path(f"/proc/{pid}/task/{t.id}/comm").read_text().strip()
         except OSError:
             name = "?"
-        cpu[name] += t.user_time + t.system_time
+        cpu[name if name != "python" else f"python:{t.id}"] += t.user_time + t.system_time
     return dict(cpu)
 
 

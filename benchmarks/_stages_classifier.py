@@ -8,8 +8,10 @@ the recognizer, publishing (encoding and putting the combined message), and the 
 ``process()`` call. Times are the thread's CPU time (``time.thread_time_ns``) over many frames,
 so another process taking the core does not count (load still costs caches).
 
-Paths: ``frame`` (the 1 kHz latency path: one sample per ``process()`` call, one stream) and
-``block`` (saturation: ``--streams`` streams, ``--block`` frames each per call).
+Paths: ``frame`` (the 1 kHz latency path: one sample per ``process()`` call, one stream) back to
+back, and again timed frame by frame with 1 ms of sleep between frames (``frame_path_1khz``:
+caches as cold as at 1 kHz; the clock read's own cost subtracted), and ``block`` (saturation:
+``--streams`` streams, ``--block`` frames each per call).
 
 Run: ``.venv/bin/python benchmarks/_stages_classifier.py [--frames 4000] [--block 80] [--repeat 3]``
 """
@@ -94,6 +96,55 @@ def fresh(svc: ClassifierService) -> None:
     for state in list(svc.table.values()):
         svc._release(state)
     svc.table._states.clear()
+
+
+def each_ns(fn, items, gap_s: float) -> float:
+    """Mean thread CPU ns of fn(item), ``gap_s`` of sleep between items (caches go cold, as at 1 kHz),
+    less the cost of reading the clock (measured on an empty call)."""
+    clock, total = time.thread_time_ns, 0
+    empty = []
+    for _ in range(200):
+        t = clock()
+        empty.append(clock() - t)
+    floor = float(np.median(empty))
+    for item in items:
+        t = clock()
+        fn(item)
+        total += clock() - t - floor
+        time.sleep(gap_s)
+    return total / len(items)
+
+
+def frame_path_cold(svc: ClassifierService, samples: list, gap_s: float) -> dict:
+    """The frame path's stages with ``gap_s`` between frames, each stage over the whole stream alone."""
+    n = len(samples)
+    out: dict[str, float] = {}
+    fresh(svc)
+    out["process"] = each_ns(lambda s: svc.process([s]), samples, gap_s) / 1e3
+    kp = [(str(s.key_expr), s.payload.to_bytes()) for s in samples]
+    out["key+payload"] = each_ns(lambda s: (str(s.key_expr), s.payload.to_bytes()), samples, gap_s) / 1e3
+    fresh(svc)
+    key = kp[0][0]
+    state = svc._stream(key)
+    cache = state.extra.get("header")
+    decoded = [decode_single(p, svc.mapper) for _, p in kp]
+    out["decode"] = each_ns(lambda p: decode_single(p[1], svc.mapper, *(() if cache is None else (cache,))), kp,
+                            gap_s) / 1e3
+    push = svc.vocab.push
+    out["recognizer"] = each_ns(lambda d: push(state.recognizer, d[2], d[1]), decoded, gap_s) / 1e3
+    svc.vocab.reset(state.recognizer)
+    results = [_copy(push(state.recognizer, q, t)) for _, t, q in decoded]
+    one = getattr(svc, "_publish_one", None)
+    counter = iter(range(1, n + 1))
+
+    def publish(i: int) -> None:
+        state.frames = next(counter)
+        if one is None:
+            svc._publish(key, state, np.array([decoded[i][0]], dtype=np.int64), np.array([decoded[i][1]]), results[i])
+        else:
+            one(key, state, decoded[i][0], decoded[i][1], results[i])
+    out["publish"] = each_ns(publish, range(n), gap_s) / 1e3
+    return {k: round(v, 2) for k, v in out.items()}
 
 
 def frame_path(svc: ClassifierService, samples: list, repeat: int) -> dict:
@@ -181,6 +232,8 @@ def main() -> int:
     parser.add_argument("--block", type=int, default=80, help="frames per stream per process() call (block path)")
     parser.add_argument("--blocks", type=int, default=4, help="process() calls of the block path")
     parser.add_argument("--repeat", type=int, default=3, help="runs of each; the median is reported")
+    parser.add_argument("--cold-frames", type=int, default=1500,
+                        help="frames of the frame path timed one by one 1 ms apart (caches as at 1 kHz)")
     args = parser.parse_args()
     load0 = os.getloadavg()[0]
     endpoint = free_tcp_endpoint()
@@ -196,6 +249,7 @@ def main() -> int:
         one = capture(session, sender, 1, args.frames, "f", 100.0)
         many = capture(session, sender, args.streams, args.block * args.blocks, "b", 100.0)
         result = {"frame_path_us_per_frame": frame_path(svc, one, args.repeat),
+                  "frame_path_1khz_us_per_frame": frame_path_cold(svc, one[:args.cold_frames], 1e-3),
                   "block_path_us_per_frame": block_path(svc, many, args.streams, args.block, args.repeat),
                   "frames": {"frame_path": len(one), "block_path": len(many), "block": args.block,
                              "streams": args.streams},
