@@ -157,6 +157,20 @@ class Observations:
                < self.heard_frames(source, stream, start, end)):
             time.sleep(0.05)
 
+    def first_classified(self, source: str, stream: str, timeout: float) -> float | None:
+        """The stamp of the first frame of the stream with a result, waiting up to ``timeout``: a
+        classifier whose token is up may not hear the stream yet (the publisher learns of its
+        subscription a moment later, longer on a loaded machine)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.lock:
+                rows = self.results.get((source, stream, PRIMITIVES[0]))
+                if rows:
+                    return min(t for t, _, _, _ in rows)
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.05)
+
     def heard_frames(self, source: str, stream: str, start: float = -np.inf, end: float = np.inf) -> int:
         with self.lock:
             return sum(1 for t in self.frames.get((source, stream), {}).values() if start <= t <= end)
@@ -262,6 +276,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"ares demo: {exc}", file=sys.stderr)
             return 2
 
+        # The rests and movements counted are the ones the classifier can have heard: from its first
+        # result on (the robot publishes from the start; the subscription reaches it a moment later).
+        classified_from = obs.first_classified("robot", "ares", timeout=60)
+        if classified_from is None:
+            print("ares demo: the classifier gave no result for the robot within 60 s", file=sys.stderr)
+            return 2
         last_end = -np.inf
         for _ in range(cfg.rounds):
             for name, prim in primitives.items():
@@ -281,7 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        "duration_s": reply.duration_s, "ended": end.kind if end else "timeout"}
                 if end is not None and start is not None:
                     if guard is not None:
-                        rests.append((guard.sim_time, start))
+                        rests.append((max(guard.sim_time, classified_from), start))
                     last_end = end.sim_time
                     obs.wait_classified("robot", "ares", start, end.sim_time)  # the movement's last results
                     row["recognized_fraction"] = {
