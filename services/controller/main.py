@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,10 @@ from shared.service import Service
 DEFAULT_PRIMITIVES = [*ares.PRIMITIVES, "punch"]
 #: Events after which the journal is rewritten (what is in flight changed).
 JOURNALED = ("accepted", "started", *END_KINDS)
+#: A restarted controller's events for what its predecessor left go out once a subscriber of the
+#: events is known (at most this long after start) and a moment later: a put right after the
+#: session opens reaches nobody, and the waiting `ares perform --wait` would never hear the end.
+RECOVERY_LISTEN_S, RECOVERY_SETTLE_S = 3.0, 0.3
 
 
 @dataclass
@@ -286,9 +291,18 @@ class ControllerService(Service):
         except (KeyError, TypeError, ValueError) as exc:
             self.log.warning("journal %s malformed (%s): ignored", path, exc)
             events = []
+        if events:
+            self._await_event_subscribers()
         with self._out_lock:  # the predecessor's entries stay in the journal until these are out
             self._send_events(events, journal=False)
         self._write_journal()
+
+    def _await_event_subscribers(self) -> None:
+        deadline = time.monotonic() + RECOVERY_LISTEN_S
+        while not self._event_pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        # subscribers are learned peer by peer: the first known does not mean every one is
+        time.sleep(RECOVERY_SETTLE_S)
 
     def step(self) -> float:
         events = self.controller.watchdog()
