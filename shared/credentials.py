@@ -29,7 +29,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 #: The roles of deploy/zenoh-router.json5's access-control list, and what each may do besides
-#: reading (every authenticated user may subscribe to every key and see liveliness).
+#: reading (every authenticated user may subscribe to every key and see liveliness). Every role may
+#: also declare its liveliness token and publish stats and errors under service/<role>/**.
 ROLES: dict[str, str] = {
     "simulator": "publish robot/*/joint_states and robot/*/errors",
     "controller": "publish robot/*/joint_commands and robot/*/events; serve robot/*/perform",
@@ -41,7 +42,6 @@ ROLES: dict[str, str] = {
     "operator": "query robot/*/perform (ares perform, ares up's checks)",
     "observer": "read only (ares watch, dashboards)",
 }
-#: Every role may also declare its liveliness token and publish stats and errors under service/<role>/**.
 #: The role each program joins as with ``--credentials-dir DIR`` (``DIR/<role>.cred``), by its command.
 PROGRAM_ROLES: dict[str, str] = {
     "ares sim": "simulator", "ares controller": "controller", "ares classify": "classifier",

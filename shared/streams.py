@@ -501,8 +501,8 @@ class BatchEncoder:
                     "frames": frames[a:b].tolist(), "probability": probability[a:b].tolist(),
                     "log_likelihood_ratio": log_likelihood_ratio[a:b].tolist(), "decision": decision[a:b].tolist(),
                     "phase": phase[a:b].tolist()}
-            if mixing is not None and self._uniform:
-                m = mixing[a:b, :, :(self.adverbs or (mixing.shape[2],))[0]]
+            if mixing is not None and self._uniform:  # one adverb count: array slices, entries kept converted
+                m = mixing[a:b, :, :self.adverbs[0] if self.adverbs else mixing.shape[2]]
                 ok = np.isfinite(m).all(axis=2)
                 if duration is not None:
                     ok &= np.isfinite(duration[a:b])
@@ -510,7 +510,7 @@ class BatchEncoder:
                 if duration is not None:
                     body["duration_s"] = _sparse(duration[a:b], ok)
             elif mixing is not None:
-                mix, ok = self._mixing(mixing[a:b], None if duration is None else duration[a:b])
+                mix, ok = self._ragged_mixing(mixing[a:b], None if duration is None else duration[a:b])
                 body["mixing"] = _nullable(mix, ok.tolist())
                 if duration is not None:
                     body["duration_s"] = _nullable(duration[a:b].tolist(), ok.tolist())
@@ -543,17 +543,12 @@ class BatchEncoder:
             body["duration_s"] = [[d if isfinite(d) else None for d in duration]]
         return (self._head + to_json(body)[1:]).encode()
 
-    def _mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, np.ndarray]:
-        """Each primitive's mixing rows (its own adverb count) and where it has an estimate at all."""
-        sizes = self.adverbs or (mixing.shape[2],) * mixing.shape[1]
-        if self._uniform:
-            m = mixing[:, :, :sizes[0]]
-            ok = np.isfinite(m).all(axis=2)
-            rows = m.tolist()
-        else:
-            cols = [mixing[:, j, :s] for j, s in enumerate(sizes)]
-            ok = np.stack([np.isfinite(c).all(axis=1) for c in cols], axis=1)
-            rows = [list(r) for r in zip(*(c.tolist() for c in cols))]
+    def _ragged_mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, np.ndarray]:
+        """Each primitive's mixing rows cut to its own adverb count (primitives with different
+        counts), and where it has an estimate at all."""
+        cols = [mixing[:, j, :s] for j, s in enumerate(self.adverbs)]
+        ok = np.stack([np.isfinite(c).all(axis=1) for c in cols], axis=1)
+        rows = [list(r) for r in zip(*(c.tolist() for c in cols))]
         if duration is not None:
             ok &= np.isfinite(duration)
         return rows, ok
