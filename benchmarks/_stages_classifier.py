@@ -119,8 +119,14 @@ def frame_path_cold(svc: ClassifierService, samples: list, gap_s: float) -> dict
     """The frame path's stages with ``gap_s`` between frames, each stage over the whole stream alone."""
     n = len(samples)
     out: dict[str, float] = {}
+    compiled = svc.cfg.compiled
     fresh(svc)
     out["process"] = each_ns(lambda s: svc.process([s]), samples, gap_s) / 1e3
+    svc.cfg.compiled = not compiled  # the other one-frame path, for comparison (streams are made afresh)
+    fresh(svc)
+    out["process_compiled_off" if compiled else "process_compiled_on"] = \
+        each_ns(lambda s: svc.process([s]), samples, gap_s) / 1e3
+    svc.cfg.compiled = compiled
     kp = [(str(s.key_expr), s.payload.to_bytes()) for s in samples]
     out["key+payload"] = each_ns(lambda s: (str(s.key_expr), s.payload.to_bytes()), samples, gap_s) / 1e3
     fresh(svc)
@@ -150,10 +156,15 @@ def frame_path_cold(svc: ClassifierService, samples: list, gap_s: float) -> dict
 def frame_path(svc: ClassifierService, samples: list, repeat: int) -> dict:
     """One sample per process() call, and each stage over the same frames (µs of CPU per frame)."""
     n = len(samples)
-    out: dict[str, list[float]] = {k: [] for k in ("process", "key+payload", "decode", "recognizer", "publish")}
+    other = "process_compiled_off" if svc.cfg.compiled else "process_compiled_on"
+    out: dict[str, list[float]] = {k: [] for k in ("process", other, "key+payload", "decode", "recognizer", "publish")}
     for _ in range(repeat):
         fresh(svc)
         out["process"].append(cpu_ns(lambda: [svc.process([s]) for s in samples]) / n / 1e3)
+        svc.cfg.compiled = not svc.cfg.compiled
+        fresh(svc)
+        out[other].append(cpu_ns(lambda: [svc.process([s]) for s in samples]) / n / 1e3)
+        svc.cfg.compiled = not svc.cfg.compiled
         keys_payloads = []
         out["key+payload"].append(cpu_ns(lambda: keys_payloads.extend(
             (str(s.key_expr), s.payload.to_bytes()) for s in samples)) / n / 1e3)
@@ -234,6 +245,8 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=3, help="runs of each; the median is reported")
     parser.add_argument("--cold-frames", type=int, default=1500,
                         help="frames of the frame path timed one by one 1 ms apart (caches as at 1 kHz)")
+    parser.add_argument("--compiled", action=argparse.BooleanOptionalAction, default=True,
+                        help="the service's compiled one-frame path (its \"process\"; the other is timed beside)")
     args = parser.parse_args()
     load0 = os.getloadavg()[0]
     endpoint = free_tcp_endpoint()
@@ -241,7 +254,7 @@ def main() -> int:
     session = open_session(client_config(endpoint))
     sender = open_session(client_config(endpoint))
     cfg = load_config(ClassifierConfig, [*PRIMITIVES, "--connect", endpoint, "--instance", "stages", "--log-level",
-                                          "WARNING"], prog="stages")
+                                          "WARNING", "--compiled" if args.compiled else "--no-compiled"], prog="stages")
     vocab = build_vocabulary(load_primitives(cfg.primitive_args), cfg)
     svc = ClassifierService(cfg, vocab)
     svc.session = session

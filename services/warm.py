@@ -78,6 +78,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     with _step(f"tracking model ({', '.join(names)}): kernels and templates", timings):
         from services.classifier.main import build_vocabulary, load_primitives
 
-        build_vocabulary(load_primitives(names), ClassifierConfig(primitive=list(names)))  # what `ares classify` builds
+        from services.classifier.compiled import warm as warm_compiled
+
+        vocabulary = build_vocabulary(load_primitives(names), ClassifierConfig(primitive=list(names)))  # as `ares classify`
+        warm_compiled(vocabulary)  # its compiled one-frame path and message writer
     print(json.dumps({"numba_cache": str(NUMBA_CACHE_DIR), "seconds": timings}))
     return 0

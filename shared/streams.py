@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared import codec, limits
+from shared import batch_json, codec, limits
 from shared.codec import (FLAG_GAINS, FLAG_NAMES, FLAG_VELOCITIES, LAYOUTS, CodecError, frame_offsets,
                            LayoutRegistry, UnknownLayoutError)
 
@@ -448,43 +448,50 @@ def to_json(value: object) -> str:
     return "".join(_C_JSON(value, 0))
 
 
-def _sparse(values: np.ndarray, ok: np.ndarray) -> list:
-    """``values`` (T, k[, S]) as lists [frame][primitive] with None where ``ok`` (T, k) is False:
-    :func:`_nullable` of ``values.tolist()``, converting only the entries kept (most primitives have
-    no estimate at most frames)."""
-    rows = [[None] * ok.shape[1] for _ in range(ok.shape[0])]
-    where_i, where_j = np.nonzero(ok)
-    if where_i.size:
-        for i, j, v in zip(where_i.tolist(), where_j.tolist(), values[where_i, where_j].tolist()):
-            rows[i][j] = v
-    return rows
-
-
-def _nullable(rows: list, finite: list) -> list:
-    """``rows`` [frame][primitive] with None where ``finite`` [frame][primitive] is False."""
-    return [[v if ok else None for v, ok in zip(r, f)] for r, f in zip(rows, finite)]
-
-
 class BatchEncoder:
-    """Cheap JSON for one stream's :class:`~shared.messages.RecognitionBatch` (decodes equal to the
-    pydantic model, tested), numbering the messages 1, 2, 3, … (``counter``).
+    """One stream's :class:`~shared.messages.RecognitionBatch` messages (decodes equal to the
+    pydantic model, tested), numbering them 1, 2, 3, … (``counter``).
 
-    The varying part of a message is one C-encoded ``json`` call (no pydantic, no per-value Python
-    format), and a run longer than ``rows_per_message`` goes out as several messages, so none
-    exceeds ``limits.MAX_JSON_BYTES``.
+    The head (source, stream, instance, model, primitives) is formatted once; the body is written
+    by compiled code (:func:`shared.batch_json.write_body`: the bytes of ``json.dumps``, no
+    Python per value), and a run longer than ``rows_per_message`` goes out as several messages, so
+    none exceeds ``limits.MAX_JSON_BYTES``.
     """
 
     def __init__(self, source: str, stream: str, instance: str, model: str, primitives: Sequence[str],
                  adverbs: Sequence[int] | None = None) -> None:
         self.primitives = tuple(primitives)
         self.adverbs = None if adverbs is None else tuple(int(a) for a in adverbs)
-        self._head = json.dumps({"source": source, "stream": stream, "instance": instance, "model": model,
-                                 "primitives": list(self.primitives)}, separators=(",", ":"))[:-1] + ","
+        head = json.dumps({"source": source, "stream": stream, "instance": instance, "model": model,
+                           "primitives": list(self.primitives)}, separators=(",", ":"))[:-1] + ","
         k = len(self.primitives)
-        per_frame = 60 + k * (100 + 25 * max(self.adverbs or (0,)))  # bytes a frame takes at most, roughly
+        smax = max(self.adverbs or (0,))
+        per_frame = 60 + k * (100 + 25 * smax)  # bytes a frame takes at most, roughly
         self.rows_per_message = max(1, min(limits.MAX_BATCH_FRAMES, (limits.MAX_JSON_BYTES // 2) // per_frame))
-        self._uniform = self.adverbs is None or len(set(self.adverbs)) == 1
+        self.head = head.encode()
+        self.start = len(self.head)
+        #: the message being written: the head once, then each body over the last
+        self.buffer = np.zeros(self.start + batch_json.max_body_bytes(1, k, smax), dtype=np.uint8)
+        self.buffer[:self.start] = np.frombuffer(self.head, dtype=np.uint8)
         self.counter = 0  # messages sent so far
+
+    def room(self, frames: int, adverbs: int) -> np.ndarray:
+        """The buffer, grown to hold a body of ``frames`` frames with ``adverbs`` mixing values each."""
+        need = self.start + batch_json.max_body_bytes(frames, len(self.primitives), adverbs)
+        if self.buffer.shape[0] < need:
+            grown = np.zeros(need, dtype=np.uint8)
+            grown[:self.start] = self.buffer[:self.start]
+            self.buffer = grown
+        return self.buffer
+
+    def sizes(self, mixing: np.ndarray) -> np.ndarray:
+        """Each primitive's count of mixing values: its adverbs, or all of ``mixing``'s (T, k, S) columns."""
+        k, s = mixing.shape[1], mixing.shape[2]
+        if self.adverbs is None:
+            return np.full(k, s, dtype=np.int64)
+        if len(self.adverbs) != k or max(self.adverbs) > s:
+            raise ValueError(f"mixing of shape {mixing.shape} does not hold the adverbs {self.adverbs}")
+        return np.array(self.adverbs, dtype=np.int64)
 
     def encode(self, seq: np.ndarray, stamp: np.ndarray, frames: np.ndarray, probability: np.ndarray,
                log_likelihood_ratio: np.ndarray, decision: np.ndarray, phase: np.ndarray,
@@ -492,63 +499,69 @@ class BatchEncoder:
         """Messages for T frames: ``seq``, ``stamp``, ``frames`` (T,), the rest (T, k); ``mixing``
         (T, k, ≥ S) and ``duration`` (T, k) with NaN where the model has no estimate (both null
         there). Values must be finite (else ValueError: the caller withholds the batch)."""
+        seq = np.ascontiguousarray(seq, dtype=np.int64)
+        stamp = np.ascontiguousarray(stamp, dtype=np.float64)
+        frames = np.ascontiguousarray(frames, dtype=np.int64)
+        probability = np.ascontiguousarray(probability, dtype=np.float64)
+        llr = np.ascontiguousarray(log_likelihood_ratio, dtype=np.float64)
+        decision = np.ascontiguousarray(decision, dtype=np.bool_)
+        phase = np.ascontiguousarray(phase, dtype=np.float64)
+        t, k = probability.shape
+        if not (seq.shape == stamp.shape == frames.shape == (t,) and k == len(self.primitives)
+                and llr.shape == decision.shape == phase.shape == (t, k)):
+            raise ValueError(f"a batch of {t} frames of {len(self.primitives)} primitives needs (T,) and (T, k) "
+                             f"arrays, got {seq.shape}, {stamp.shape}, {frames.shape}, {probability.shape}, "
+                             f"{llr.shape}, {decision.shape}, {phase.shape}")
+        estimates = 0
+        if mixing is None:
+            mixing, sizes = _NO_MIXING, _NO_SIZES
+        else:
+            mixing = np.ascontiguousarray(mixing, dtype=np.float64)
+            sizes = self.sizes(mixing)
+            estimates |= batch_json.MIXING
+        if duration is None:
+            duration = _NO_DURATION
+        else:
+            duration = np.ascontiguousarray(duration, dtype=np.float64)
+            estimates |= batch_json.DURATION
+        if (estimates & batch_json.MIXING and mixing.shape[:2] != (t, k)) or (
+                estimates & batch_json.DURATION and duration.shape != (t, k)):
+            raise ValueError(f"estimates of shapes {mixing.shape} and {duration.shape} for {t} frames of {k} primitives")
         out = []
         step = self.rows_per_message
-        for a in range(0, len(seq), step):
-            b = a + step
+        adverbs = int(sizes.max()) if sizes.size else 0
+        for a in range(0, t, step):
+            b = min(a + step, t)
+            buffer = self.room(b - a, adverbs)
+            end = batch_json.write_body(buffer, self.start, self.counter + 1, seq[a:b], stamp[a:b], frames[a:b],
+                                        probability[a:b], llr[a:b], decision[a:b], phase[a:b],
+                                        mixing[a:b] if estimates & batch_json.MIXING else mixing, sizes,
+                                        duration[a:b] if estimates & batch_json.DURATION else duration, estimates)
+            if end < 0:
+                raise ValueError("a stamp, probability, log-likelihood ratio or phase is not finite: not JSON")
             self.counter += 1
-            body = {"counter": self.counter, "seq": seq[a:b].tolist(), "stamp": stamp[a:b].tolist(),
-                    "frames": frames[a:b].tolist(), "probability": probability[a:b].tolist(),
-                    "log_likelihood_ratio": log_likelihood_ratio[a:b].tolist(), "decision": decision[a:b].tolist(),
-                    "phase": phase[a:b].tolist()}
-            if mixing is not None and self._uniform:  # one adverb count: array slices, entries kept converted
-                m = mixing[a:b, :, :self.adverbs[0] if self.adverbs else mixing.shape[2]]
-                ok = np.isfinite(m).all(axis=2)
-                if duration is not None:
-                    ok &= np.isfinite(duration[a:b])
-                body["mixing"] = _sparse(m, ok)
-                if duration is not None:
-                    body["duration_s"] = _sparse(duration[a:b], ok)
-            elif mixing is not None:
-                mix, ok = self._ragged_mixing(mixing[a:b], None if duration is None else duration[a:b])
-                body["mixing"] = _nullable(mix, ok.tolist())
-                if duration is not None:
-                    body["duration_s"] = _nullable(duration[a:b].tolist(), ok.tolist())
-            elif duration is not None:
-                d = duration[a:b]
-                body["duration_s"] = _sparse(d, np.isfinite(d))
-            out.append((self._head + to_json(body)[1:]).encode())
+            out.append(buffer[:end].tobytes())
         return out
 
-    def encode_one(self, seq: int, stamp: float, frame: int, probability: list, log_likelihood_ratio: list,
-                   decision: list, phase: list, mixing: list | None = None, duration: list | None = None) -> bytes:
-        """:meth:`encode` of one frame from Python lists (the same bytes; tested): ``probability``,
-        ``log_likelihood_ratio``, ``decision``, ``phase`` (k,), ``mixing`` (k, ≥ S), ``duration`` (k,),
-        NaN where no estimate. The 1 kHz path: no numpy call per message."""
-        self.counter += 1
-        body = {"counter": self.counter, "seq": [seq], "stamp": [stamp], "frames": [frame],
-                "probability": [probability], "log_likelihood_ratio": [log_likelihood_ratio], "decision": [decision],
-                "phase": [phase]}
-        isfinite = math.isfinite
-        if mixing is not None:
-            sizes = self.adverbs or (len(mixing[0]),) * len(mixing)
-            rows = [row[:s] for row, s in zip(mixing, sizes)]
-            ok = [all(map(isfinite, row)) for row in rows]
-            if duration is not None:
-                ok = [a and isfinite(d) for a, d in zip(ok, duration)]
-            body["mixing"] = [[r if a else None for r, a in zip(rows, ok)]]
-            if duration is not None:
-                body["duration_s"] = [[d if a else None for d, a in zip(duration, ok)]]
-        elif duration is not None:
-            body["duration_s"] = [[d if isfinite(d) else None for d in duration]]
-        return (self._head + to_json(body)[1:]).encode()
 
-    def _ragged_mixing(self, mixing: np.ndarray, duration: np.ndarray | None) -> tuple[list, np.ndarray]:
-        """Each primitive's mixing rows cut to its own adverb count (primitives with different
-        counts), and where it has an estimate at all."""
-        cols = [mixing[:, j, :s] for j, s in enumerate(self.adverbs)]
-        ok = np.stack([np.isfinite(c).all(axis=1) for c in cols], axis=1)
-        rows = [list(r) for r in zip(*(c.tolist() for c in cols))]
-        if duration is not None:
-            ok &= np.isfinite(duration)
-        return rows, ok
+    def encode_common(self, seq: int, stamp: float, frame: int, probability: np.ndarray, log_likelihood_ratio: np.ndarray,
+                      decision: np.ndarray, phase: np.ndarray, mixing: np.ndarray | None, duration: np.ndarray | None,
+                      previous: np.ndarray) -> bytes | None:
+        """The message of one frame ((1, k) arrays, ``mixing`` (1, k, ≥ S)) if it is the common one (values
+        finite, every decision as in ``previous`` (k,)): :meth:`encode`'s bytes, counted; else None
+        (nothing counted: the caller takes the general path)."""
+        estimates = (0 if mixing is None else batch_json.MIXING) | (0 if duration is None else batch_json.DURATION)
+        sizes = _NO_SIZES if mixing is None else self.sizes(mixing)
+        end = batch_json.write_common_frame(self.room(1, int(sizes.max()) if sizes.size else 0), self.start,
+                                            self.counter + 1, seq, stamp, frame, probability, log_likelihood_ratio,
+                                            decision, phase, _NO_MIXING if mixing is None else mixing, sizes,
+                                            _NO_DURATION if duration is None else duration, estimates, previous)
+        if not end:
+            return None
+        self.counter += 1
+        return self.buffer[:end].tobytes()
+
+
+_NO_MIXING = np.zeros((0, 0, 0))
+_NO_SIZES = np.zeros(0, dtype=np.int64)
+_NO_DURATION = np.zeros((0, 0))

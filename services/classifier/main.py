@@ -47,6 +47,8 @@ from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
 from shared.recognition.recognizer import DEFAULT_MODEL, MODELS
 from shared.streams import (BatchEncoder, HeaderCache, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance,
                             decode_block, decode_single, error_code, split_segments)
+from services.classifier.compiled import DECODE, FAST, FOLLOW, GENERAL, CompiledStream
+from services.classifier.compiled import warm as warm_compiled
 from services.classifier.vocabulary import Combined, Vocabulary
 
 OVERLOAD_POLICIES = ("backpressure", "drop-oldest")
@@ -107,6 +109,9 @@ class ClassifierConfig(ServiceConfig):
         "help": "share the streams with every classifier started with the same --group: each stream is classified "
                 "by one of them (replicas, e.g. docker compose up --scale classifier=3); default: every stream",
         "metavar": "NAME"})
+    compiled: bool = field(default=True, metadata={
+        "help": "take a stream's common frame (tracking model) in one compiled call: decode, filter step, checks "
+                "(--no-compiled: the Python path; the same messages)"})
     block_results: bool = field(default=False, metadata={"help": "results use congestion control BLOCK (a slow subscriber then "
                                                                  "slows the classifier) instead of DROP"})
 
@@ -199,7 +204,6 @@ class Outputs:
     decision: np.ndarray  # (K,) each primitive's last decision
     wanted: list[bool]  # (K,) whether a subscriber matches each primitive's results key (kept by listeners)
     listeners: list = field(default_factory=list)
-    last_decision: list[bool] = field(default_factory=list)  # ``decision`` as a list (the one-frame path)
 
     def watch_matching(self) -> None:
         """Keep ``wanted`` current from each results publisher's matching listener (no cost per frame)."""
@@ -242,8 +246,10 @@ class ClassifierService(Service):
         self._always = config.per_primitive == "always"
         self._n = vocabulary.n or 1
         self.shares = None  # shared.shares.StreamShares with --group
-        for name in ("frames_in", "frames_classified", "batches_published", "results_published", "events_published",
-                     "dropped"):
+        if config.compiled:
+            warm_compiled(vocabulary)  # numba loads (or compiles) it now, not at the first frame
+        for name in ("frames_in", "frames_classified", "frames_compiled", "batches_published", "results_published",
+                     "events_published", "dropped"):
             self.counters[name] = 0
         for p in self.primitives:
             self.counters[f"results_published.{p}"] = 0
@@ -366,9 +372,11 @@ class ClassifierService(Service):
             events=[None] * len(self.primitives),
             events_keys=[k + "/events" for k in result_keys],
             decision=np.zeros(len(self.primitives), dtype=bool),
-            wanted=[True] * len(self.primitives),
-            last_decision=[False] * len(self.primitives))
+            wanted=[True] * len(self.primitives))
         state.extra["header"] = HeaderCache()
+        one_step = self.vocab.one_step(state.recognizer) if self.cfg.compiled else None
+        state.extra["compiled"] = None if one_step is None else CompiledStream(
+            *one_step, len(self.vocab.dof_names), state.extra["header"], self.mapper, state.extra["out"].batch)
         if not self._always:
             state.extra["out"].watch_matching()
         self.log.info("new stream %s/%s", source, stream)
@@ -407,13 +415,41 @@ class ClassifierService(Service):
                               f"{state.last_seq}): not counted as dropped frames", key, count=jumps)
 
     def _one_frame(self, key: str, state: StreamState, payload: bytes) -> None:
-        """Per-frame path (a frame or two at a time: low rates, many streams): decode, push, publish."""
+        """Per-frame path (a frame or two at a time: low rates, many streams): decode, push, publish;
+        the common frame in one compiled call (services.classifier.compiled), the rest as before."""
+        fast: CompiledStream | None = state.extra["compiled"]
+        if fast is not None and fast.ready():
+            out: Outputs = state.extra["out"]
+            write = self.cfg.publish_every == 1 and True not in out.wanted  # the combined message is all
+            outcome, seq, stamp, end = fast.step(payload, state.last_seq, state.last_stamp, out.decision,
+                                                 state.frames + 1, write)
+            if outcome == FAST or outcome == GENERAL:
+                state.last_seq, state.last_stamp = seq, stamp
+                state.frames += 1
+                self.counters["frames_classified"] += 1
+                self.counters["frames_compiled"] += 1
+                if end:
+                    out.batch.counter += 1
+                    out.combined.put(out.batch.buffer[:end].tobytes())
+                    self.counters["batches_published"] += 1
+                else:
+                    self._publish(key, state, np.array([seq], dtype=np.int64), np.array([stamp]), fast.combined)
+                return
+            if outcome == FOLLOW:  # decoded into fast.q; a first frame, a gap or time going back
+                self._classify(key, state, seq, stamp, fast.q)
+                return
+            if outcome != DECODE:  # the kernel refused the frame (cannot happen after the checks: a bug)
+                self.vocab.recognizers[0].raise_status(outcome, fast.q, stamp, fast.state)
         try:
             seq, stamp, q = decode_single(payload, self.mapper, state.extra["header"])
         except CodecError as exc:
             self.counters["frames_rejected"] += 1
             self.report_error(error_code(exc), str(exc), key)
             return
+        self._classify(key, state, seq, stamp, q)
+
+    def _classify(self, key: str, state: StreamState, seq: int, stamp: float, q: np.ndarray) -> None:
+        """One decoded frame: the stream's bookkeeping (gaps, time going back), the recognizers, publish."""
         jumps = state.seq_jumps
         missing, backwards = advance(state, seq, stamp)
         if backwards:
@@ -426,26 +462,15 @@ class ClassifierService(Service):
         state.last_seq, state.last_stamp = seq, stamp
         state.frames += 1
         self.counters["frames_classified"] += 1
-        self._publish_one(key, state, seq, stamp, res)
-
-    def _publish_one(self, key: str, state: StreamState, seq: int, stamp: float, res: Combined) -> None:
-        """:meth:`_publish` of one frame in its common case (finite results, no decision changed, every
-        frame published, no per-primitive subscriber): the combined message from Python lists, no numpy
-        call. Anything else goes through :meth:`_publish` (the same messages; tested)."""
         out: Outputs = state.extra["out"]
-        probability = res.probability[0].tolist()
-        llr, phase = res.log_likelihood_ratio[0].tolist(), res.phase[0].tolist()
-        decision = res.decision[0].tolist()
-        if (not math.isfinite(sum(probability) + sum(llr) + sum(phase)) or decision != out.last_decision
-                or self.cfg.publish_every != 1 or True in out.wanted):
-            self._publish(key, state, np.array([seq], dtype=np.int64), np.array([stamp]), res)
-            return
-        if max(probability) > 1.0:
-            probability = [min(p, 1.0) for p in probability]  # rounding never leaves [0, 1] in a message
-        out.combined.put(out.batch.encode_one(seq, stamp, state.frames, probability, llr, decision, phase,
-                                              None if res.mixing is None else res.mixing[0].tolist(),
-                                              None if res.duration is None else res.duration[0].tolist()))
-        self.counters["batches_published"] += 1
+        if self.cfg.publish_every == 1 and True not in out.wanted:  # the combined message is all
+            message = out.batch.encode_common(seq, stamp, state.frames, res.probability, res.log_likelihood_ratio,
+                                              res.decision, res.phase, res.mixing, res.duration, out.decision)
+            if message is not None:  # the common frame: values finite, no decision changed
+                out.combined.put(message)
+                self.counters["batches_published"] += 1
+                return
+        self._publish(key, state, np.array([seq], dtype=np.int64), np.array([stamp]), res)
 
     def _block(self, key: str, state: StreamState, payloads: list[bytes]) -> None:
         """Block path (many frames of one stream in a batch): vectorized decode, one batch call per recognizer."""
@@ -496,7 +521,6 @@ class ClassifierService(Service):
             changed[0] = decision[0] != out.decision
             np.not_equal(decision[1:], decision[:-1], out=changed[1:])
         out.decision[:] = decision[-1]
-        out.last_decision = out.decision.tolist()
         frames = np.arange(first_frame, first_frame + count)
         every = self.cfg.publish_every
         on_schedule = None if every == 1 else frames % every == 0

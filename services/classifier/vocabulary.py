@@ -102,6 +102,15 @@ class Vocabulary:
         """The paper model's window (None for models using all history)."""
         return getattr(getattr(self.recognizers[0], "classifiers", [None])[0], "n", None)
 
+    def one_step(self, state: list):
+        """(the tracking filter, its stream state) when a frame of every hosted primitive is one
+        tracking-kernel step over the decoded columns as they are (the compiled one-frame path,
+        :mod:`services.classifier.compiled`); else None."""
+        if not self._single or self._gather[0]:
+            return None
+        packed = getattr(self.recognizers[0], "one_step_filter", None)
+        return None if packed is None else (packed, state[0])
+
     def new_stream(self) -> list:
         return [rec.new_stream() for rec in self.recognizers]
 

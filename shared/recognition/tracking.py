@@ -270,6 +270,12 @@ class TrackingRecognizer:
         if self._identity and self.options.argmax and self.options.whole_body:
             self._fast = self.filters[0]
 
+    @property
+    def one_step_filter(self) -> PackedFilter | None:
+        """The filter :meth:`push` steps directly (one filter over the frame's columns as they come,
+        deciding by argmax), for callers that run the kernel's step themselves; else None."""
+        return self._fast
+
     # ------------------------------------------------------------------ streams
     def new_stream(self) -> TrackingStream:
         return TrackingStream(self.filters, id(self))
@@ -337,7 +343,7 @@ class TrackingRecognizer:
             except TypeError:  # not a contiguous float64 vector of the right type: the checked path
                 status = None
             if status is not None and status != 0:
-                self._raise(status, frame, time, state)
+                self.raise_status(status, frame, time, state)
             if status == 0:
                 row = state.row
                 if row is None:
@@ -349,7 +355,8 @@ class TrackingRecognizer:
                 return row
         return self._push_checked(state, frame, time)
 
-    def _raise(self, status: int, frame: np.ndarray, time: float, state: TrackingStream) -> None:
+    def raise_status(self, status: int, frame: np.ndarray, time: float, state: TrackingStream) -> None:
+        """The RecognitionInputError of a kernel step's error status (see tracking_kernels.step)."""
         from shared.recognition.classifier import RecognitionInputError
 
         if status == -2:

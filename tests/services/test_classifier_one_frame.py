@@ -1,8 +1,8 @@
 """The classifier's one-frame fast path (the 1 kHz latency path) gives the same bytes as the general path.
 
-``ClassifierService._publish_one`` encodes a frame's combined message from Python lists
-(``BatchEncoder.encode_one``) and ``decode_single`` reuses a stream's parsed header
-(``HeaderCache``); both must be indistinguishable from the paths they shortcut.
+The compiled one-frame path (services.classifier.compiled) writes a frame's combined message
+itself, and ``decode_single`` reuses a stream's parsed header (``HeaderCache``); both must be
+indistinguishable from the paths they shortcut.
 """
 
 from __future__ import annotations
@@ -20,30 +20,6 @@ from tests.conftest import wait_for
 from tests.services.test_classifier_multi import feed, payloads, prims, start, stream, wait_matched  # noqa: F401
 
 RNG = np.random.default_rng(12)
-
-
-@pytest.mark.parametrize("adverbs", [None, (3, 3, 3), (2, 3, 1)])
-@pytest.mark.parametrize("estimates", ["mixing", "duration_only", "none"])
-def test_encode_one_gives_the_bytes_of_encode(adverbs, estimates):
-    k, smax = 3, 3
-    for trial in range(20):
-        a, b = BatchEncoder("mocap", "s", "inst", "tracking", ("jab", "hook", "elbow"), adverbs), \
-            BatchEncoder("mocap", "s", "inst", "tracking", ("jab", "hook", "elbow"), adverbs)
-        a.counter = b.counter = trial
-        prob, llr, phase = RNG.uniform(0, 1, (1, k)), RNG.normal(0, 30, (1, k)), RNG.uniform(0, 1, (1, k))
-        decision = RNG.uniform(0, 1, (1, k)) > 0.5
-        mixing = RNG.normal(0, 1, (1, k, smax))
-        mixing[RNG.uniform(0, 1, mixing.shape) < 0.3] = np.nan  # some primitives without an estimate
-        duration = RNG.uniform(0.2, 2, (1, k))
-        duration[RNG.uniform(0, 1, duration.shape) < 0.3] = np.nan
-        mix = mixing if estimates == "mixing" else None
-        dur = None if estimates == "none" else duration
-        seq, stamp, frame = np.array([int(RNG.integers(0, 10**9))]), np.array([RNG.uniform(0, 1e5)]), np.array([trial + 1])
-        want = a.encode(seq, stamp, frame, prob, llr, decision, phase, mix, dur)
-        got = b.encode_one(int(seq[0]), float(stamp[0]), trial + 1, prob[0].tolist(), llr[0].tolist(),
-                           decision[0].tolist(), phase[0].tolist(), None if mix is None else mix[0].tolist(),
-                           None if dur is None else dur[0].tolist())
-        assert [got] == want and a.counter == b.counter == trial + 1
 
 
 @pytest.mark.parametrize("adverbs", [None, (3, 3, 3), (2, 3, 1)])

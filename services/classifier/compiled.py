@@ -1,0 +1,241 @@
+"""The classifier's one-frame path in one compiled call (issue 12: the 1 kHz latency path).
+
+At a frame every millisecond, the service's cost is cold Python, not the recognition kernel
+(docs/classifier-service.md, "Profile of the per-frame path"): decoding the frame, gathering its
+columns, the recognizer's wrapper and the checks of its results took ~90 µs of a frame's ~180.
+:func:`frame_step` does all of that in one numba call, from the payload's bytes:
+
+1. the frame's header is the stream's last one (the bytes :class:`shared.streams.HeaderCache`
+   compares: size, magic to count, layout id, the names after the fixed header), its seq and
+   stamp are in range, and every position (and velocity, if any) is finite and within
+   ``limits.MAX_ABS_POSITION``: the same tests as :func:`shared.streams.decode_single`'s fast path,
+   so the frames it takes are exactly those ``decode_single`` would decode without the codec;
+2. the frame follows the last one (seq + 1, time not going back), so no bookkeeping is due;
+3. the tracking filter's step (``tracking_kernels.step``) on the gathered columns;
+4. its results are finite and no decision changed, so the frame's combined message is the common
+   one, written then and there (:func:`shared.batch_json.write_body`, as BatchEncoder writes it).
+
+Where a test fails it says which (``DECODE``: nothing done, decode it the usual way; ``FOLLOW``:
+decoded, not stepped, do the bookkeeping first; ``GENERAL``: stepped, publish through the general
+path), so every frame the compiled path does not finish goes through the same Python as before:
+the messages are the same bytes either way (tests/services/test_classifier_compiled.py).
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numba
+import numpy as np
+
+from shared import codec, limits
+from shared.batch_json import DURATION, MIXING, write_body
+from shared.recognition import tracking_kernels as K
+from shared.recognition.tracking import TrackingStream
+from shared.codec import LayoutRegistry
+from shared.streams import BatchEncoder, HeaderCache, LayoutMapper, LayoutPlan
+from services.classifier.vocabulary import Combined
+
+# The codec's fixed header, by its own format (never restated): seq and stamp at these offsets.
+_FORMAT = codec.HEADER.format
+assert _FORMAT == "<2sBBBxHqdQq", f"the joint frame header changed ({_FORMAT}): update frame_step"
+SEQ_AT = struct.calcsize("<2sBBBxH")
+STAMP_AT = struct.calcsize("<2sBBBxHq")
+LID_AT = struct.calcsize("<2sBBBxHqd")
+FRAME_AT = struct.calcsize("<2sBBBxHqdQ")
+HEADER_SIZE = codec.HEADER.size
+
+#: frame_step's outcomes (negative: the kernel's own error status, see tracking_kernels.step)
+FAST, DECODE, FOLLOW, GENERAL = 0, 1, 2, 3
+
+_MAX_POSITION = float(limits.MAX_ABS_POSITION)
+_MAX_TIME = float(limits.MAX_TIME_S)
+_MAX_SEQ = int(limits.MAX_SEQ)
+
+
+@numba.njit(cache=True, inline="always")
+def _u64(buf, at):
+    v = np.uint64(0)
+    for i in range(8):
+        v |= np.uint64(buf[at + i]) << np.uint64(8 * i)
+    return v
+
+
+@numba.njit(cache=True, error_model="numpy")
+def frame_step(buf, hdr, off, n, index, last_seq, last_stamp, previous,
+               fpar, ipar, fdat, sf, si, lay, q, out, decision, head,
+               message, start, counter, frame_no, sizes, estimates, write):
+    """One frame's bytes ``buf`` → (outcome, seq, stamp, end); see the module docstring.
+
+    ``hdr`` (uint8, the stream's last header: its length is the frame's size, its first ``off``
+    bytes are compared except seq, stamp and frame number), ``n`` joints, ``index`` (j,) columns
+    of the consumer's DOFs in the frame; ``last_seq`` (−1: none), ``last_stamp`` the stream's last
+    frame; ``previous`` (k,) bool each primitive's last decision. The filter's arrays as
+    tracking_kernels.step takes them; ``q`` (j,) receives the gathered frame, ``out`` the kernel's
+    output, ``decision`` (k,) the decisions, ``head`` (4, k) probability (at most 1), log-likelihood
+    ratio, phase and duration. With ``write`` and outcome FAST, the frame's RecognitionBatch body
+    (:func:`shared.batch_json.write_body`: message ``counter``, the stream's frame ``frame_no``,
+    each primitive's ``sizes`` mixing values, the ``estimates`` bits) is at ``message[start:end]``
+    after the head the caller put there; else ``end`` is 0.
+    """
+    bits = np.empty(1, np.uint64)
+    value = bits.view(np.float64)
+    size = hdr.shape[0]
+    if len(buf) != size:
+        return DECODE, 0, 0.0, 0
+    for i in range(SEQ_AT):
+        if buf[i] != hdr[i]:
+            return DECODE, 0, 0.0, 0
+    for i in range(LID_AT, FRAME_AT):
+        if buf[i] != hdr[i]:
+            return DECODE, 0, 0.0, 0
+    for i in range(HEADER_SIZE, off):
+        if buf[i] != hdr[i]:
+            return DECODE, 0, 0.0, 0
+    seq = np.int64(_u64(buf, SEQ_AT))
+    bits[0] = _u64(buf, STAMP_AT)
+    stamp = value[0]
+    if not (0.0 <= stamp <= _MAX_TIME and 0 <= seq <= _MAX_SEQ):  # a NaN fails too
+        return DECODE, 0, 0.0, 0
+    for j in range(n):
+        bits[0] = _u64(buf, off + 8 * j)
+        if not (-_MAX_POSITION <= value[0] <= _MAX_POSITION):
+            return DECODE, 0, 0.0, 0
+    if size > off + 8 * n:  # velocities: finite (decode_single's test)
+        total = 0.0
+        for j in range(n):
+            bits[0] = _u64(buf, off + 8 * (n + j))
+            total += value[0]
+        if not np.isfinite(total):
+            return DECODE, 0, 0.0, 0
+    for c in range(index.shape[0]):
+        bits[0] = _u64(buf, off + 8 * index[c])
+        q[c] = value[0]
+    if last_seq < 0 or seq != last_seq + 1 or stamp < last_stamp:
+        return FOLLOW, seq, stamp, 0
+    status = K.step(fpar, ipar, fdat, sf, si, lay, q, stamp, out)
+    if status != 0:
+        return status, seq, stamp, 0
+    k = decision.shape[0]
+    width = out.shape[0] // k
+    common = True
+    for p in range(k):
+        row = p * width
+        probability, llr, phase = out[row + K.O_PROB], out[row + K.O_LLR], out[row + K.O_PHASE]
+        decision[p] = out[row + K.O_DECISION] > 0.5
+        if decision[p] != previous[p] or not (np.isfinite(probability) and np.isfinite(llr) and np.isfinite(phase)):
+            common = False
+        head[0, p] = min(probability, 1.0)  # rounding never leaves [0, 1] in a message
+        head[1, p] = llr
+        head[2, p] = phase
+        head[3, p] = out[row + K.O_DURATION]
+    if not common:
+        return GENERAL, seq, stamp, 0
+    end = 0
+    if write:
+        seqs = np.empty(1, np.int64)
+        stamps = np.empty(1)
+        frames = np.empty(1, np.int64)
+        seqs[0], stamps[0], frames[0] = seq, stamp, frame_no
+        mixing = out.reshape((1, k, width))[:, :, K.OUT_FIXED:]
+        end = write_body(message, start, counter, seqs, stamps, frames, head[0:1], head[1:2], decision.reshape((1, k)),
+                         head[2:3], mixing, sizes, head[3:4], estimates)
+        if end < 0:  # cannot be after the checks above; the general path words it
+            return GENERAL, seq, stamp, 0
+    return FAST, seq, stamp, end
+
+
+class CompiledStream:
+    """One stream's arguments to :func:`frame_step`, kept in step with its :class:`HeaderCache`."""
+
+    __slots__ = ("filter", "state", "batch", "sizes", "q", "head", "mixing", "combined", "cache", "mapper", "plan",
+                 "hdr", "off", "n", "index", "_offsets")
+
+    def __init__(self, packed, state: TrackingStream, dofs: int, cache: HeaderCache, mapper: LayoutMapper,
+                 batch: BatchEncoder) -> None:
+        self.filter = packed  # the tracking filter's PackedFilter (fpar, ipar, fdat, lay)
+        self.state = state
+        self.batch = batch
+        k = state.decision.shape[0]
+        self.q = np.zeros(dofs)
+        self.head = np.zeros((4, k))
+        o = state.out[0].reshape(k, -1)  # views: the kernel writes them
+        self.mixing = o[:, K.OUT_FIXED:]
+        #: the frame's results as the general path takes them (GENERAL)
+        self.combined = Combined(o[:, K.O_PROB][None], o[:, K.O_LLR][None], state.decision[None], o[:, K.O_PHASE][None],
+                                 self.mixing[None], o[:, K.O_DURATION][None])
+        self.sizes = batch.sizes(self.mixing[None])
+        batch.room(1, int(self.sizes.max()))
+        self.cache, self.mapper = cache, mapper
+        self.plan: LayoutPlan | None = None
+        self.hdr = np.zeros(0, dtype=np.uint8)
+        self.off = self.n = 0
+        self.index = np.zeros(0, dtype=np.int64)
+        self._offsets: tuple | None = None
+
+    def ready(self) -> bool:
+        """Whether the stream's header is known and maps onto the consumer's columns (refreshed
+        from the HeaderCache the usual path fills; the mapper's plan is asked each time, so an
+        evicted or changed layout is noticed exactly as decode_single would)."""
+        cache = self.cache
+        if cache.offsets is not self._offsets:
+            self._offsets = cache.offsets
+            self.plan = None
+            if cache.size < 0:
+                return False
+            lid, _flags, n, off, _need = cache.offsets
+            hdr = np.zeros(cache.size, dtype=np.uint8)
+            hdr[0:SEQ_AT] = np.frombuffer(cache.fixed, np.uint8)
+            hdr[LID_AT:FRAME_AT] = np.frombuffer(cache.lid_bytes, np.uint8)
+            hdr[HEADER_SIZE:off] = np.frombuffer(cache.names, np.uint8)
+            self.hdr, self.off, self.n = hdr, off, n
+            self.plan = self.mapper.plan(lid)
+            if self.plan.index is not None:
+                self.index = np.ascontiguousarray(self.plan.index, dtype=np.int64)
+        if self.plan is None or self.plan.index is None:
+            return False
+        return self.mapper.plan(self._offsets[0]) is self.plan
+
+    def step(self, payload: bytes, last_seq: int | None, last_stamp: float, previous: np.ndarray, frame_no: int,
+             write: bool) -> tuple[int, int, float, int]:
+        """:func:`frame_step` of this stream's frame ``payload``; with ``write`` and outcome FAST, its
+        message is ``self.batch.buffer[:end]`` (numbered ``self.batch.counter + 1``)."""
+        f, s, b = self.filter, self.state, self.batch
+        return frame_step(payload, self.hdr, self.off, self.n, self.index, -1 if last_seq is None else last_seq,
+                          last_stamp, previous, f.fpar, f.ipar, f.fdat, s.sf[0], s.si[0], f.lay, self.q, s.out[0],
+                          s.decision, self.head, b.buffer, b.start, b.counter + 1, frame_no, self.sizes,
+                          MIXING | DURATION, write)
+
+
+def warm(vocabulary) -> bool:
+    """Run the compiled one-frame path and the batch writer once on a made-up stream, so numba
+    compiles them (first run on a machine) or loads them from its cache before the first real
+    frame, not during it. False when ``vocabulary`` (a
+    :class:`~services.classifier.vocabulary.Vocabulary`) has no compiled one-frame path."""
+    k = len(vocabulary.primitives)
+    adverbs = vocabulary.adverbs if vocabulary.estimates else None
+    rows = np.zeros((2, k))
+    writer = BatchEncoder("warm", "warm", "warm", vocabulary.model, vocabulary.primitives, adverbs)
+    writer.encode(np.arange(2), rows[:, 0], np.arange(2), rows, rows, rows > 0, rows,
+                  None if adverbs is None else np.zeros((2, k, max(adverbs))), None if adverbs is None else rows)
+    state = vocabulary.new_stream()
+    res = vocabulary.push(state, np.zeros(len(vocabulary.dof_names)), 0.0)  # the arrays the Python path passes
+    writer.encode_common(0, 0.0, 1, res.probability, res.log_likelihood_ratio, res.decision, res.phase, res.mixing,
+                         res.duration, np.zeros(k, dtype=bool))
+    state = vocabulary.new_stream()
+    one_step = vocabulary.one_step(state)
+    if one_step is None:
+        return False
+    registry = LayoutRegistry()  # the made-up layout stays out of the process's registry
+    registry.register(vocabulary.dof_names)
+    mapper, cache = LayoutMapper(vocabulary.dof_names, registry), HeaderCache()
+    batch = BatchEncoder("warm", "warm", "warm", vocabulary.model, vocabulary.primitives, vocabulary.adverbs)
+    fast = CompiledStream(*one_step, len(vocabulary.dof_names), cache, mapper, batch)
+    zeros = np.zeros(len(vocabulary.dof_names))
+    frames = [codec.encode_joint_state(codec.JointState(vocabulary.dof_names, zeros, stamp=0.01 * i, seq=i,
+                                                        stream="warm"), names_inline=False) for i in range(2)]
+    cache.offsets_of(frames[0])
+    if not fast.ready():
+        return False
+    fast.step(frames[1], 0, 0.0, np.zeros(len(vocabulary.primitives), dtype=bool), 1, True)
+    return True
