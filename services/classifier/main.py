@@ -47,7 +47,7 @@ from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
 from shared.recognition.recognizer import DEFAULT_MODEL, MODELS
 from shared.streams import (BatchEncoder, HeaderCache, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance,
                             decode_block, decode_single, error_code, split_segments)
-from services.classifier.compiled import DECODE, FAST, FOLLOW, GENERAL, CompiledStream
+from services.classifier.compiled import DECODE, FAST, FOLLOW, GENERAL, CompiledStream, CompiledVocabulary
 from services.classifier.compiled import warm as warm_compiled
 from services.classifier.vocabulary import Combined, Vocabulary
 
@@ -246,7 +246,9 @@ class ClassifierService(Service):
         self._always = config.per_primitive == "always"
         self._n = vocabulary.n or 1
         self.shares = None  # shared.shares.StreamShares with --group
-        if config.compiled:
+        #: the compiled one-frame path (services.classifier.compiled), when the vocabulary has one
+        self._compiled = CompiledVocabulary.of(vocabulary)
+        if self._compiled is not None and config.compiled:
             warm_compiled(vocabulary)  # numba loads (or compiles) it now, not at the first frame
         for name in ("frames_in", "frames_classified", "frames_compiled", "batches_published", "results_published",
                      "events_published", "dropped"):
@@ -374,9 +376,8 @@ class ClassifierService(Service):
             decision=np.zeros(len(self.primitives), dtype=bool),
             wanted=[True] * len(self.primitives))
         state.extra["header"] = HeaderCache()
-        one_step = self.vocab.one_step(state.recognizer) if self.cfg.compiled else None
-        state.extra["compiled"] = None if one_step is None else CompiledStream(
-            *one_step, len(self.vocab.dof_names), state.extra["header"], self.mapper, state.extra["out"].batch)
+        state.extra["compiled"] = None if self._compiled is None or not self.cfg.compiled else self._compiled.stream(
+            state.recognizer, state.extra["header"], self.mapper, state.extra["out"].batch)
         if not self._always:
             state.extra["out"].watch_matching()
         self.log.info("new stream %s/%s", source, stream)
@@ -438,8 +439,8 @@ class ClassifierService(Service):
             if outcome == FOLLOW:  # decoded into fast.q; a first frame, a gap or time going back
                 self._classify(key, state, seq, stamp, fast.q)
                 return
-            if outcome != DECODE:  # the kernel refused the frame (cannot happen after the checks: a bug)
-                self.vocab.recognizers[0].raise_status(outcome, fast.q, stamp, fast.state)
+            if outcome != DECODE:  # cannot happen after frame_step's checks: a bug, reported as internal
+                raise RuntimeError(f"the tracking kernel refused checked frame seq {seq} at {stamp} s (status {outcome})")
         try:
             seq, stamp, q = decode_single(payload, self.mapper, state.extra["header"])
         except CodecError as exc:

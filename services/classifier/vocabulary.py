@@ -102,14 +102,16 @@ class Vocabulary:
         """The paper model's window (None for models using all history)."""
         return getattr(getattr(self.recognizers[0], "classifiers", [None])[0], "n", None)
 
-    def one_step(self, state: list):
-        """(the tracking filter, its stream state) when a frame of every hosted primitive is one
-        tracking-kernel step over the decoded columns as they are (the compiled one-frame path,
-        :mod:`services.classifier.compiled`); else None."""
-        if not self._single or self._gather[0]:
+    def one_step_filters(self) -> list[tuple] | None:
+        """When a frame of every hosted primitive is one tracking-kernel step per recognizer (each
+        recognizer one filter over its columns as decoded: the compiled one-frame path,
+        :mod:`services.classifier.compiled`): per recognizer (its filter, its columns among
+        ``dof_names``, its primitives' places in ``primitives``); else None."""
+        filters = [getattr(rec, "one_step_filter", None) for rec in self.recognizers]
+        if any(f is None for f in filters):
             return None
-        packed = getattr(self.recognizers[0], "one_step_filter", None)
-        return None if packed is None else (packed, state[0])
+        return [(f, np.asarray(cols, dtype=np.int64), np.asarray(where, dtype=np.int64))
+                for f, cols, where in zip(filters, self._cols, self._where)]
 
     def new_stream(self) -> list:
         return [rec.new_stream() for rec in self.recognizers]

@@ -206,6 +206,16 @@ class TrackingStream:
         self.decision = np.zeros(sum(len(f.primitives) for f in filters), dtype=bool)
         self.reset(filters)
 
+    def adopt(self, sf: list[np.ndarray], si: list[np.ndarray], out: list[np.ndarray]) -> None:
+        """Keep the state in these arrays from now on (e.g. views into one buffer that compiled
+        code steps), with the values it has: each the size and dtype of the one it replaces."""
+        for new, old in zip((*sf, *si, *out), (*self.sf, *self.si, *self.out)):
+            if new.shape != old.shape or new.dtype != old.dtype:
+                raise ValueError(f"a {old.dtype} state array of shape {old.shape} cannot move to {new.dtype} {new.shape}")
+            new[...] = old
+        self.sf, self.si, self.out = list(sf), list(si), list(out)
+        self.row = self.flag = None  # push() makes its views of the new output again
+
     def reset(self, filters: Sequence[PackedFilter]) -> None:
         for f, sf, si in zip(filters, self.sf, self.si):
             sf[:] = 0.0

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.classifier.compiled import DECODE, FAST, FOLLOW, GENERAL, CompiledStream, frame_step
+from services.classifier.compiled import DECODE, FAST, FOLLOW, GENERAL, CompiledStream, CompiledVocabulary, frame_step
 from services.classifier.vocabulary import Vocabulary
 from shared import ares, limits
 from shared.codec import CodecError, JointState, encode_joint_state
@@ -24,9 +24,19 @@ def vocab(prims):  # noqa: F811
     return Vocabulary("tracking", prims)
 
 
+@pytest.fixture(scope="module")
+def two_filters(prims):  # noqa: F811
+    """The five and the robot's punch (`ares classify --all`, as compose runs it): two recognizers."""
+    from shared.primitive import PRIMITIVES_DIR, Primitive
+
+    v = Vocabulary("tracking", [*prims[:2], Primitive.load(PRIMITIVES_DIR / "punch.json"), *prims[2:]])
+    assert len(v.recognizers) == 2 and v.primitives[2] == "punch"  # merged back in between the others
+    return v
+
+
 def compiled(vocab: Vocabulary, state: list, cache: HeaderCache, mapper: LayoutMapper) -> CompiledStream:
     batch = BatchEncoder("mocap", "s", "inst", "tracking", vocab.primitives, vocab.adverbs)
-    return CompiledStream(*vocab.one_step(state), len(vocab.dof_names), cache, mapper, batch)
+    return CompiledVocabulary.of(vocab).stream(state, cache, mapper, batch)
 
 
 def _frame(seq: int, stamp: float, velocities: bool = False, stream_name: str = "s") -> bytes:
@@ -92,8 +102,10 @@ def test_frame_step_decodes_exactly_what_decode_single_decodes(vocab, velocities
     assert state[0].frames == 0  # FOLLOW steps nothing
 
 
-def test_frame_step_steps_the_filter_as_push_does(vocab, prims):  # noqa: F811
-    """Frame after frame, the compiled step's results and the filter's state are push()'s."""
+@pytest.mark.parametrize("which", ["five", "two_filters"])
+def test_frame_step_steps_the_filters_as_push_does(request, prims, which):  # noqa: F811
+    """Frame after frame, the compiled step's results and the filters' states are push()'s."""
+    vocab = request.getfixturevalue("vocab" if which == "five" else "two_filters")
     q, t = stream(prims, order=(0,))
     data = payloads(q, t)
     mapper = LayoutMapper(vocab.dof_names)
@@ -115,13 +127,16 @@ def test_frame_step_steps_the_filter_as_push_does(vocab, prims):  # noqa: F811
             vocab.push(ours, fast.q, got_stamp)
         outcomes.append(outcome)
         assert (got_seq, got_stamp) == (seq, stamp)
-        np.testing.assert_array_equal(ours[0].sf[0], theirs[0].sf[0])
-        np.testing.assert_array_equal(ours[0].out[0], theirs[0].out[0])
+        for a, b in zip(ours, theirs):
+            np.testing.assert_array_equal(a.sf[0], b.sf[0])
+            np.testing.assert_array_equal(a.out[0], b.out[0])
+            np.testing.assert_array_equal(a.si[0], b.si[0])
         if outcome in (FAST, GENERAL):
             np.testing.assert_array_equal(fast.head[0], np.minimum(res.probability[0], 1.0))
             np.testing.assert_array_equal(fast.head[1:], np.stack([res.log_likelihood_ratio[0], res.phase[0],
                                                                    res.duration[0]]))
             np.testing.assert_array_equal(fast.combined.decision, res.decision)
+            np.testing.assert_array_equal(fast.mixing, res.mixing[0])  # NaN where no estimate, on both sides
             changed = bool((res.decision[0] != previous).any())
             assert outcome == (GENERAL if changed else FAST)
             if outcome == FAST:  # the message: BatchEncoder's of the same results
@@ -148,10 +163,9 @@ def test_a_kernel_refusal_is_returned_not_hidden(vocab):
     assert fast.ready()
     state[0].sf[0][K.S_HAVE_PREV], state[0].sf[0][K.S_T_PREV] = 1.0, 5.0
     outcome, _, _, end = frame_step(good, fast.hdr, fast.off, fast.n, fast.index, 0, 0.5,
-                                    np.zeros(len(vocab.primitives), dtype=bool), fast.filter.fpar, fast.filter.ipar,
-                                    fast.filter.fdat, state[0].sf[0], state[0].si[0], fast.filter.lay, fast.q,
-                                    state[0].out[0], state[0].decision, fast.head, fast.batch.buffer, fast.batch.start,
-                                    1, 1, fast.sizes, 3, True)
+                                    np.zeros(len(vocab.primitives), dtype=bool), fast.vocab.fstatic, fast.vocab.istatic,
+                                    fast.vocab.offs, fast.fstate, fast.istate, fast.q, fast.x, fast.decision, fast.head,
+                                    fast.mixing, fast.batch.buffer, fast.batch.start, 1, 1, fast.sizes, 3, True)
     assert outcome == -1 and end == 0
 
 
@@ -168,7 +182,10 @@ def _hostile_stream(prims) -> list[bytes]:  # noqa: F811
             *data[120:]]
 
 
-def test_the_service_sends_the_same_bytes_and_counts_with_the_compiled_path_on_or_off(bus, router, vocab, prims):  # noqa: F811
+@pytest.mark.parametrize("which", ["five", "two_filters"])
+def test_the_service_sends_the_same_bytes_and_counts_with_the_compiled_path_on_or_off(bus, router, request, prims,  # noqa: F811
+                                                                                      which):
+    vocab = request.getfixturevalue("vocab" if which == "five" else "two_filters")
     data = _hostile_stream(prims)
     sizes = [1] * 70 + [20] + [1] * (len(data) - 90)
     runs, counters = [], []
@@ -194,5 +211,5 @@ def test_the_service_sends_the_same_bytes_and_counts_with_the_compiled_path_on_o
     # missing seqs: the lost frame, the two rejected, and 101–119 after the repeat restarted the stream at 100
     assert counters[0]["dropped"] == 22 and counters[0]["frames_rejected"] == 2 and counters[0]["error.time_backwards"] == 1
     assert compiled_frames > 0.8 * (len(data) - 20)  # most frames took the compiled path
-    decisions = b'"decision":[[false,false,false,false,false]]'
+    decisions = b'"decision":[[' + b",".join([b"false"] * len(vocab.primitives)) + b"]]"
     assert sum(decisions not in m for m in runs[0]) > 0  # the stream has decisions that change
