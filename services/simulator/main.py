@@ -143,6 +143,7 @@ class Simulator(Service):
         self._last_timeout_log = float("-inf")
         self._waited_s = 0.0
         self._newest_stamp = float("-inf")  # sim time of the newest published frame (before any: every age passes)
+        self._sending_stamp = float("inf")  # of the newest frame put or being put (none yet: no bound)
         self._recent: deque[tuple[float, float]] = deque()  # (wall, stamp) of frames published within the bound
         self._expired_stamp = float("-inf")  # newest stamp published more than the bound ago (wall time)
 
@@ -205,8 +206,10 @@ class Simulator(Service):
         except Exception as exc:
             self.log.exception("unexpected error handling a joint command")
             self.report_error("internal", f"{type(exc).__name__}: {exc}", self.command_key)
-        finally:  # after the targets are stashed; a rejected command still answers its tick (no stall)
-            self.gate.arrived(float(cmd.stamp))
+        finally:  # after the targets are stashed; a rejected command still answers its tick (no stall),
+            # and no tick not sent yet: one stamp from the future (a controller still on the clock of a
+            # previous run, or forged) would otherwise release lockstep's every wait up to it
+            self.gate.arrived(min(float(cmd.stamp), self._sending_stamp))
 
     def command_age_s(self, stamp: float) -> float | None:
         """How much sim time a command stamped ``stamp`` is behind the newest published frame, if
@@ -299,6 +302,7 @@ class Simulator(Service):
         positions, velocities = self.physics.state()
         state = JointState(self.physics.dof_names, positions, velocities if self.cfg.velocities else None,
                            stamp=self.physics.time, seq=self.frame, stream=self.cfg.robot)
+        self._sending_stamp = float(state.stamp)  # before the put: its answer may come before the put returns
         self._pub.put(encode_joint_state(state, names_inline=self.announce(ares.LAYOUT_ID)))
         self.note_published(float(state.stamp), time.monotonic())  # after the put: a command answers a frame sent
         if self._ros_pub is not None:

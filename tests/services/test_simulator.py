@@ -213,6 +213,12 @@ def test_stale_and_replayed_commands_are_rejected_counted_and_the_targets_kept(b
         pub.put(encode_joint_command(JointCommand(("r_elbow_z",), np.array([0.6]), stamp=states[-1].stamp, seq=3)))
         assert wait_for(lambda: sim.counters["commands"] == 2, timeout=5)
         assert sim.physics.targets()[elbow] == 0.6 and sim.counters["error.stale"] == 2
+        # from the future (a controller still on a previous run's clock): applied (docs/reliability.md,
+        # known gaps), but as an answer to lockstep's waits it counts for no frame not sent yet
+        pub.put(encode_joint_command(JointCommand(("r_elbow_z",), np.array([0.7]), stamp=states[-1].stamp + 50.0,
+                                                  seq=4)))
+        assert wait_for(lambda: sim.counters["commands"] == 3, timeout=5)
+        assert sim.gate.latest() <= states[-1].stamp + 0.5  # not 50 s ahead
     finally:
         sim.stop()
         thread.join(30)
