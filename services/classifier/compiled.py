@@ -38,14 +38,15 @@ import numpy as np
 
 from shared import codec, limits
 from shared.batch_json import DURATION, MIXING, write_body
-from shared.recognition import tracking_kernels as K
 from shared.codec import LayoutRegistry
+from shared.recognition import tracking_kernels as K
 from shared.streams import BatchEncoder, HeaderCache, LayoutMapper, LayoutPlan
 from services.classifier.vocabulary import Combined
 
 # The codec's fixed header, by its own format (never restated): seq and stamp at these offsets.
 _FORMAT = codec.HEADER.format
-assert _FORMAT == "<2sBBBxHqdQq", f"the joint frame header changed ({_FORMAT}): update frame_step"
+if _FORMAT != "<2sBBBxHqdQq":  # frame_step reads the bytes itself
+    raise ImportError(f"the joint frame header changed ({_FORMAT}): update services/classifier/compiled.py")
 SEQ_AT = struct.calcsize("<2sBBBxH")
 STAMP_AT = struct.calcsize("<2sBBBxHq")
 LID_AT = struct.calcsize("<2sBBBxHqd")
