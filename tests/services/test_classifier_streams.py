@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from shared import ares
-from shared.codec import CodecError, JointState, LayoutRegistry, decode_message, encode_joint_state
+from shared.codec import CodecError, JointState, LayoutRegistry, decode_joint_state, decode_message, encode_joint_state
 from shared import limits
 from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
-from shared.streams import (BatchEncoder, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block, decode_single,
+from shared.streams import (BatchEncoder, HeaderCache, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block, decode_single,
                             error_code, split_segments)
 
 DOFS = ["r_shoulder_x", "r_shoulder_y", "r_elbow_y", "spine_16_z"]
@@ -234,3 +237,70 @@ def test_a_position_beyond_the_limit_is_rejected_by_both_paths_and_its_neighbour
     edge = bytearray(good0)
     edge[-8:] = np.float64(-limits.MAX_ABS_POSITION).tobytes()  # on the limit: accepted
     assert decode_single(bytes(edge), mapper)[0] == 0
+
+
+# A block of one stream as the classifier drains it: many frames of one layout, a few unusual ones
+# among them (velocities, names inline, another stream name, so another header length), values at
+# the edges of the checks anywhere, now and then a frame cut short.
+_EDGE_VALUES = st.sampled_from([0.0, -0.0, 1e-320, 2.5, -3.0, limits.MAX_ABS_POSITION, math.nan, math.inf,
+                                -math.inf, 1e300, -1e300, np.frombuffer(b"\xff" * 8, "<f8")[0]])
+
+
+@st.composite
+def _stream_frames(draw):
+    n = ares.DOF_COUNT
+    count = draw(st.integers(1, 70))
+    payloads = []
+    for i in range(count):
+        q = RNG.uniform(-2, 2, n)
+        for _ in range(draw(st.integers(0, 2)) if draw(st.integers(0, 5)) == 0 else 0):
+            q[draw(st.integers(0, n - 1))] = draw(_EDGE_VALUES)
+        odd = draw(st.integers(0, 9)) == 0  # one frame in ten is unusual
+        v = RNG.uniform(-1, 1, n) if odd and draw(st.booleans()) else None
+        js = JointState(ares.DOF_NAMES, q, v, stamp=i * 0.0025, seq=i, stream="bench" if not odd or draw(st.booleans())
+                        else "b" * draw(st.integers(0, 20)), source="" if not odd else draw(st.sampled_from(["", "f.bvh"])),
+                        frame=-1)
+        p = encode_joint_state(js, names_inline=odd and draw(st.booleans()))
+        if odd and draw(st.integers(0, 4)) == 0:
+            p = p[:draw(st.integers(0, len(p) - 1))]
+        payloads.append(p)
+    return payloads
+
+
+def _codec_verdicts(payloads, dofs):
+    """What the codec says of each frame alone: (seq, stamp, DOF columns) or None (rejected)."""
+    registry = LayoutRegistry()
+    registry.register(ares.DOF_NAMES, pin=True)
+    out = []
+    for p in payloads:
+        try:
+            js = decode_joint_state(p, registry)
+        except CodecError:
+            out.append(None)
+            continue
+        out.append((js.seq, js.stamp, js.positions[[ares.DOF_NAMES.index(d) for d in dofs]]))
+    return out
+
+
+@given(_stream_frames())
+def test_block_and_single_decoders_return_the_codecs_values_for_every_block_composition(payloads):
+    """Every frame the block decoder keeps has exactly the codec's seq, stamp and values (no offset
+    slip at any run length, frame size or header length), the per-frame decoder with its header
+    cache too, and both reject the same frames with the same codes."""
+    dofs = ("r_shoulder_x", "spine_16_y", "spine_22_y", "l_wrist_z", ares.DOF_NAMES[-1])
+    want = _codec_verdicts(payloads, dofs)
+    kept = [w for w in want if w is not None]
+    block = decode_block(payloads, LayoutMapper(dofs))
+    assert block.seq.tolist() == [w[0] for w in kept] and block.stamp.tolist() == [w[1] for w in kept]
+    np.testing.assert_array_equal(block.positions, np.array([w[2] for w in kept]).reshape(len(kept), len(dofs)))
+    mapper, cache, codes = LayoutMapper(dofs), HeaderCache(), []
+    for p, w in zip(payloads, want):
+        try:
+            seq, stamp, q = decode_single(p, mapper, cache)
+        except CodecError as exc:
+            assert w is None
+            codes.append(error_code(exc))
+            continue
+        assert w is not None and (seq, stamp) == w[:2]
+        np.testing.assert_array_equal(q, w[2])
+    assert sorted(codes) == sorted(code for b in block.bad for code in [b.code] * b.count)
