@@ -387,14 +387,23 @@ def _decode(payload: bytes | memoryview, registry: LayoutRegistry, allow_nonfini
     extra = np.frombuffer(buf, dtype="<f8", count=n, offset=off + 8 * n) if has_extra else None
     if not allow_nonfinite:
         if not np.isfinite(pos).all():
-            bad = [names[i] for i in np.flatnonzero(~np.isfinite(pos))[:5]]
-            raise NonFiniteError(f"non-finite positions for joints {bad}")
+            cols = np.flatnonzero(~np.isfinite(pos))[:5]
+            raise NonFiniteError(f"non-finite positions for joints {[names[i] for i in cols]}{bit_patterns(pos[cols])}")
         if np.abs(pos).max(initial=0.0) > limits.MAX_ABS_POSITION:
             bad = [names[i] for i in np.flatnonzero(np.abs(pos) > limits.MAX_ABS_POSITION)[:5]]
             raise BadValueError(f"positions beyond ±{limits.MAX_ABS_POSITION:g} for joints {bad}")
         if extra is not None and not np.isfinite(extra).all():
             raise NonFiniteError("non-finite velocities or gains")
     return kind, names, pos, extra, stamp, seq, stream, source, frame
+
+
+def bit_patterns(values: np.ndarray) -> str:
+    """`` (bits 7ff8000000000000 …)``: the raw bits of rejected float64 values, for error details. A
+    sender's NaN is 7ff8…; ffffffffffffffff is the ``frame`` field (-1) of another frame's header,
+    the mark of a payload torn by the transport (docs/classifier-service.md, "Torn frames")."""
+    if not len(values):
+        return ""
+    return " (bits " + " ".join(f"{b:016x}" for b in np.asarray(values, dtype="<f8").view("<u8").tolist()) + ")"
 
 
 # --------------------------------------------------------------------------------- JSON messages

@@ -281,7 +281,8 @@ def decode_block(payloads: Sequence[bytes], mapper: LayoutMapper) -> Block:
             first = int(np.flatnonzero(~finite)[0])
             cols = np.flatnonzero(~np.isfinite(pos_all[first]))[:5]
             what = [plan.names[c] for c in cols] or ["velocities"]
-            reject("nan", f"non-finite values in {nbad} frame(s), e.g. seq {int(seq[first])}: {what}", nbad)
+            reject("nan", f"non-finite values in {nbad} frame(s), e.g. seq {int(seq[first])}: {what}"
+                   f"{codec.bit_patterns(pos_all[first, cols])}", nbad)
             seq, stamp, pos_all = seq[finite], stamp[finite], pos_all[finite]
         in_range = (np.abs(pos_all) <= limits.MAX_ABS_POSITION).all(axis=1)
         if not in_range.all():  # the codec's order: non-finite first, then out of range

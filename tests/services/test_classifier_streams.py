@@ -11,7 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from shared import ares
-from shared.codec import CodecError, JointState, LayoutRegistry, decode_joint_state, decode_message, encode_joint_state
+from shared.codec import (CodecError, JointState, LayoutRegistry, decode_joint_state, decode_message, encode_joint_state,
+                          frame_offsets)
 from shared import limits
 from shared.messages import DecisionEvent, RecognitionBatch, RecognitionResult
 from shared.streams import (BatchEncoder, HeaderCache, LayoutMapper, ResultEncoder, StreamState, StreamTable, advance, decode_block, decode_single,
@@ -304,3 +305,22 @@ def test_block_and_single_decoders_return_the_codecs_values_for_every_block_comp
         assert w is not None and (seq, stamp) == w[:2]
         np.testing.assert_array_equal(q, w[2])
     assert sorted(codes) == sorted(code for b in block.bad for code in [b.code] * b.count)
+
+
+def test_a_non_finite_rejection_names_the_raw_bits_of_the_value():
+    """The bits tell a sender's NaN (7ff8…) from a frame torn by the transport, where the NaN is
+    another frame's ``frame`` field of -1 (ffff…, docs/classifier-service.md "Torn frames")."""
+    mapper = LayoutMapper(DOFS)
+    (good, _), (torn, _) = frame(0), frame(1)
+    torn = bytearray(torn)
+    i = frame_offsets(good)[3] + 8 * ares.DOF_NAMES.index("spine_16_y")
+    torn[i:i + 8] = b"\xff" * 8
+    block = decode_block([good, bytes(torn), good, good], mapper)
+    assert [(b.code, b.count) for b in block.bad] == [("nan", 1)] and len(block) == 3
+    assert "['spine_16_y'] (bits ffffffffffffffff)" in block.bad[0].detail
+    with pytest.raises(CodecError) as info:
+        decode_single(bytes(torn), mapper)
+    assert error_code(info.value) == "nan" and "['spine_16_y'] (bits ffffffffffffffff)" in str(info.value)
+    nan = bytearray(good)
+    nan[-8:] = np.float64(np.nan).tobytes()
+    assert "(bits 7ff8000000000000)" in decode_block([bytes(nan)] * 4, mapper).bad[0].detail
