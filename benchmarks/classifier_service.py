@@ -156,7 +156,7 @@ def run_publisher(args: argparse.Namespace) -> int:
             if ahead > 0.0005:  # ahead of schedule: yield the core instead of spinning
                 time.sleep(ahead)
     end = time.monotonic()
-    time.sleep(0.2)
+    time.sleep(args.linger_s)  # then close: Zenoh may tear a frame still queued (docs/classifier-service.md)
     session.close()
     print(json.dumps({"sent": sent, "per_stream": seqs, "start": start, "end": end, "rate": sent / (end - start),
                       "frame_bytes": len(templates[0])}))
@@ -576,6 +576,7 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=FAST, help=argparse.SUPPRESS)
     parser.add_argument("--streams", type=int, default=STREAMS, help=argparse.SUPPRESS)
     parser.add_argument("--congestion", choices=("block", "drop"), default="block", help=argparse.SUPPRESS)
+    parser.add_argument("--linger-s", type=float, default=0.2, help=argparse.SUPPRESS)
     parser.add_argument("--model", choices=("paper", "tracking", "both"), default="both",
                         help="recognizer model(s) the service runs (default both, one after the other)")
     parser.add_argument("--duration", type=float, default=8.0, help="seconds of sending in each throughput phase")

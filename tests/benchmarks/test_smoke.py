@@ -39,7 +39,7 @@ def reject_constant(name: str):
 
 
 def test_every_benchmark_is_covered():
-    assert set(BENCHMARKS) == {"classifier_service", "classifier_with_recorder", "controller", "core",
+    assert set(BENCHMARKS) == {"bus_integrity", "classifier_service", "classifier_with_recorder", "controller", "core",
                                "fit_regularization", "fuzz", "mocap", "prediction", "recognition", "recorder",
                                "simulator", "soak"}
 
