@@ -15,9 +15,12 @@ Keys of the JSON object (the last line printed):
 
 * ``benchmark``: "bus_integrity"; ``quick``: true for ``--quick`` (2 short runs at a low rate: a
   smoke test whose figures mean nothing).
-* ``runs``, ``seconds_per_run``, ``rate``, ``streams``, ``busy_us``, ``linger_s``: what was asked.
+* ``runs``, ``seconds_per_run``, ``rate``, ``streams``, ``busy_us``, ``linger_s``, ``congestion``: what
+  was asked (``congestion``: the publisher's, ``drop`` by default as the simulator and replayer).
+  With ``block`` the publisher's put waits for room, so ``rate`` is what it is asked, not what it sends.
 * ``sent``: frames the publisher put; ``received``: payloads the subscriber got; ``lost``: sent −
-  received (dropped by congestion control: expected, counted, not torn).
+  received (dropped by congestion control: expected, not torn); ``lost_tail``: those of them after
+  their stream's last frame received in its run (where no later seq shows a gap).
 * ``torn``: payloads received that differ from the frame sent (length, or any byte but the stamp).
   ``torn_rejected``: those the codec rejects (the NaN rejections seen); ``torn_accepted``: those it
   decodes as a valid frame with other values (silently wrong data downstream).
@@ -80,6 +83,7 @@ class Checker:
     def __init__(self, templates: list[bytes], busy_us: float) -> None:
         self.templates, self.busy_us = templates, busy_us
         self.received = 0
+        self.last: dict[str, int] = {}  # the highest seq received per key
         self.torn: list[dict] = []
         self.stop = threading.Event()
         self.registry = LayoutRegistry()
@@ -104,6 +108,8 @@ class Checker:
     def check(self, key: str, p: bytes) -> None:
         self.received += 1
         seq = int.from_bytes(p[8:16], "little", signed=True) if len(p) >= 16 else -1
+        if seq > self.last.get(key, -1):
+            self.last[key] = seq
         want = self.templates[seq % len(self.templates)] if seq >= 0 else b""
         stamp = np.frombuffer(p, "<f8", 1, 16)[0] if len(p) >= 24 else np.nan
         if len(p) == len(want) and p[:8] == want[:8] and p[24:] == want[24:] and np.isfinite(stamp):
@@ -120,10 +126,11 @@ class Checker:
                           "frame_header_at": None if at < 0 else at, "code": code})
 
 
-def publish(endpoint: str, frames: Path, rate: float, duration: float, prefix: str, linger_s: float) -> dict:
+def publish(endpoint: str, frames: Path, rate: float, duration: float, prefix: str, linger_s: float,
+            congestion: str) -> dict:
     out = subprocess.run([sys.executable, str(PUBLISHER), "--publisher", "--endpoint", endpoint, "--frames", str(frames),
                           "--rate", str(rate), "--streams", str(STREAMS), "--duration", str(duration), "--prefix", prefix,
-                          "--congestion", "drop", "--linger-s", str(linger_s)],
+                          "--congestion", congestion, "--linger-s", str(linger_s)],
                          cwd=REPO, capture_output=True, text=True, timeout=duration + linger_s + 120)
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
     if out.returncode != 0 or not lines:
@@ -138,6 +145,7 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=20_000.0, help="frames/s over all streams")
     parser.add_argument("--busy-us", type=float, default=150.0, help="the consumer's work per frame, µs")
     parser.add_argument("--linger-s", type=float, default=0.2, help="seconds between a run's last put and its close")
+    parser.add_argument("--congestion", choices=("drop", "block"), default="drop", help="the publisher's congestion control")
     parser.add_argument("--quick", action="store_true", help="2 runs of 1 s at 2,000 frames/s (smoke test)")
     args = parser.parse_args()
     if args.quick:
@@ -161,7 +169,7 @@ def main() -> int:
     try:
         for run in range(args.runs):
             prefix = f"r{run}s"
-            res = publish(endpoint, frames, args.rate, args.seconds, prefix, args.linger_s)
+            res = publish(endpoint, frames, args.rate, args.seconds, prefix, args.linger_s, args.congestion)
             sent += res["sent"]
             for i, n in enumerate(res["per_stream"]):
                 ends[f"mocap/{prefix}{i:02d}/joint_states"] = (run, n)
@@ -185,7 +193,9 @@ def main() -> int:
     print(json.dumps({
         "benchmark": "bus_integrity", "quick": args.quick, "runs": args.runs, "seconds_per_run": args.seconds,
         "rate": args.rate, "streams": STREAMS, "busy_us": args.busy_us, "linger_s": args.linger_s,
-        "sent": sent, "received": checker.received, "lost": sent - checker.received, "torn": len(torn),
+        "congestion": args.congestion,
+        "sent": sent, "received": checker.received, "lost": sent - checker.received,
+        "lost_tail": sum(n - 1 - checker.last.get(key, -1) for key, (_, n) in ends.items()), "torn": len(torn),
         "torn_rejected": sum(t["code"] is not None for t in torn), "torn_accepted": sum(t["code"] is None for t in torn),
         "torn_near_end": sum(t["frames_before_end"] is not None and 0 <= t["frames_before_end"] < window for t in torn),
         "end_window_s": END_WINDOW_S,
