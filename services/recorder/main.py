@@ -204,18 +204,25 @@ class Recorder(Service):
             return
         now = time.time_ns()
         log_ns = np.fromiter((sample_time_ns(f[2], now) for f in frames), np.int64, len(frames))
+        odd, last = block_steps(block.keys, block.seqs.tolist(), self._last_seq.get)
+        for key, prev, seq in odd:
+            self._count_gap(key, prev, seq)
+        for key, seq in last.items():
+            self._last_seq[key] = seq
         metadata = {}
-        for key, seq, (_, _, sample) in zip(block.keys, block.seqs.tolist(), frames):
-            self._check_gap(key, seq)
+        for key, (_, _, sample) in zip(block.keys, frames):
             if key not in metadata:
                 metadata[key] = self._metadata(key, sample)
         if self.writer is not None:
             self.writer.put_block(block, log_ns, metadata)
         if self.foxglove is not None or self.rerun is not None:
+            fox = self.foxglove
             for i, (key, t) in enumerate(zip(block.keys, log_ns.tolist())):
+                if self.rerun is None and not fox.due(key, t):
+                    continue  # its pose is rate-limited away: no need to build the frame's state
                 state = block.state(i)
-                if self.foxglove is not None:
-                    for extra in self.foxglove.records(key, state, t):
+                if fox is not None:
+                    for extra in fox.records(key, state, t):
                         self.emit(extra, t)
                 if self.rerun is not None:
                     self.rerun.put(Decoded(key, block.schema, b"", int(block.publish_ns[i]),
@@ -245,14 +252,18 @@ class Recorder(Service):
         """Count frames missing before this one on a stream whose seq is contiguous (joint frames):
         what Zenoh dropped upstream, or what the publisher never sent. A restart (seq going back)
         starts over; a jump too large to be losses (shared.limits.seq_gap) is counted apart."""
-        missing, jumped = limits.seq_gap(self._last_seq.get(key), seq)
+        self._count_gap(key, self._last_seq.get(key), seq)
+        self._last_seq[key] = seq
+
+    def _count_gap(self, key: str, last: int | None, seq: int) -> None:
+        """:meth:`_check_gap`'s counting, after the frame ``last`` (None: the stream's first)."""
+        missing, jumped = limits.seq_gap(last, seq)
         if missing:
             self.counters["seq_gaps"] += missing
         if jumped:
             self.counters["seq_jumps"] += 1
             self.report_error("seq_jump", f"seq jumped by more than {limits.MAX_SEQ_GAP} (to {seq}): "
                               "not counted as frames missing", key)
-        self._last_seq[key] = seq
 
     def _metadata(self, topic: str, sample: zenoh.Sample) -> dict[str, str]:
         """Channel metadata of a bus topic: the Zenoh encoding its first sample had."""
@@ -294,6 +305,20 @@ class Recorder(Service):
         if self.rerun is not None:
             self.rerun.finish()
             self.log.info("Rerun: %d messages logged, %d dropped", self.rerun.logged, self.rerun.dropped)
+
+
+def block_steps(keys_: Sequence[str], seqs: Sequence[int], stored) -> tuple[list[tuple[str, int | None, int]], dict[str, int]]:
+    """A block's frames whose seq is not their stream's previous + 1, as (key, previous seq or
+    None, seq), and each key's last seq; ``stored(key)`` gives a key's seq before the block. The
+    common step costs a dict lookup, the rest go to shared.limits.seq_gap's counting."""
+    odd: list[tuple[str, int | None, int]] = []
+    last: dict[str, int] = {}
+    for key, seq in zip(keys_, seqs):
+        prev = last[key] if key in last else stored(key)
+        if prev is None or seq != prev + 1:
+            odd.append((key, prev, seq))
+        last[key] = seq
+    return odd, last
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -71,11 +71,16 @@ class FoxgloveScene:
         self._seq: dict[str, int] = {}
         self._frames: dict[str, list[tuple[str, str]]] = {}  # per figure: (parent, child) frame of each body
 
+    def due(self, topic: str, log_ns: int) -> bool:
+        """Whether a frame on ``topic`` at ``log_ns`` may add records (else :meth:`records` gives
+        none for it: the rate limit), so a caller can skip building its state."""
+        last = self._last_ns.get(_figure(topic))
+        return last is None or not 0 <= log_ns - last < self.period_ns
+
     def records(self, topic: str, state: JointState, log_ns: int) -> list[Decoded]:
         """The records a joint-state frame on ``topic`` adds: none (rate limit), its transforms, and
         before the first ones the figure's scene."""
-        src, stream = topic.split("/")[:2]
-        base = f"{src}/{stream}"
+        base = _figure(topic)
         last = self._last_ns.get(base)
         if last is not None and 0 <= log_ns - last < self.period_ns:
             return []
@@ -181,3 +186,9 @@ def _add_geom(entity, m: mujoco.MjModel, g: int) -> None:
             _pose(cap, pos + end * half * axis, quat)
             cap.size.x = cap.size.y = cap.size.z = 2 * radius
             _color(cap, rgba)
+
+
+def _figure(topic: str) -> str:
+    """The figure a joint-state topic poses: its ``{source}/{stream}``."""
+    src, stream = topic.split("/")[:2]
+    return f"{src}/{stream}"

@@ -114,7 +114,9 @@ class Decoder:
 
     def __init__(self) -> None:
         # Bounded (shared.limits): keys and layouts come from the bus, so their number is untrusted.
-        self._kinds: limits.BoundedDict = limits.BoundedDict(limits.MAX_TRACKED_KEYS)
+        # a key's kind is a function of the key: a plain dict, emptied when full, bounds it as well as
+        # an LRU and costs a lookup (kind() runs for every sample the recorder takes)
+        self._kinds: dict[str, str | None] = {}
         self._names_json: limits.BoundedDict = limits.BoundedDict(limits.MAX_LAYOUTS)
         self._names_by_id: dict[int, tuple[tuple[str, ...], orjson.Fragment]] = {}
         self._seq: limits.BoundedDict = limits.BoundedDict(limits.MAX_TRACKED_KEYS)
@@ -125,6 +127,8 @@ class Decoder:
         try:
             return self._kinds[key]
         except KeyError:
+            if len(self._kinds) >= limits.MAX_TRACKED_KEYS:
+                self._kinds.clear()
             kind = self._kinds[key] = kind_of(key)
             return kind
 

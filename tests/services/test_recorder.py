@@ -361,3 +361,30 @@ def test_a_rerun_server_on_other_hosts_must_be_asked_for():
         RecorderConfig(rerun_serve=True, rerun_bind="192.168.1.5")
     assert RecorderConfig(rerun_serve=True, rerun_bind="0.0.0.0", rerun_allow_remote=True).rerun_bind == "0.0.0.0"
     assert RecorderConfig(rerun_serve=True, rerun_bind="127.0.0.1").rerun_bind == "127.0.0.1"
+
+
+def test_gaps_in_a_block_are_counted_as_frame_by_frame():
+    """The recorder's block bookkeeping (block_steps + seq_gap) counts what seq_gap frame by frame does."""
+    from services.recorder.main import block_steps
+    from shared import limits
+
+    rng = np.random.default_rng(9)
+    for trial in range(200):
+        stored = {"a": int(rng.integers(0, 50))} if trial % 2 else {}
+        keys_ = [str(k) for k in rng.choice(list("abc"), int(rng.integers(1, 60)))]
+        seqs, nxt = [], {}
+        for key in keys_:
+            base = nxt.get(key, stored.get(key, 0) + 1)
+            step = rng.choice([0, 1, 1, 1, 3, -5, limits.MAX_SEQ_GAP + 10])
+            nxt[key] = max(0, base + int(step) - 1) + 1
+            seqs.append(max(0, base + int(step) - 1))
+        want_missing = want_jumps = 0
+        seen = dict(stored)
+        for key, seq in zip(keys_, seqs):
+            missing, jumped = limits.seq_gap(seen.get(key), seq)
+            want_missing, want_jumps = want_missing + missing, want_jumps + jumped
+            seen[key] = seq
+        odd, last = block_steps(keys_, seqs, stored.get)
+        got = [limits.seq_gap(prev, seq) for _, prev, seq in odd]
+        assert (sum(m for m, _ in got), sum(j for _, j in got)) == (want_missing, want_jumps)
+        assert {**stored, **last} == seen

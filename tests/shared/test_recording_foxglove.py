@@ -93,6 +93,22 @@ def test_records_come_at_the_pose_rate_with_the_scene_first_and_once():
         "foxglove/mocap/human/scene", "foxglove/mocap/human/transforms"]
 
 
+def test_due_says_beforehand_whether_a_frame_adds_records():
+    """The recorder skips building a frame's state when due() is False: records() gives none then."""
+    scene = FoxgloveScene(Robot.load(MODEL), hz=30, max_streams=2)
+    state = JointState(ares.DOF_NAMES, np.zeros(ares.DOF_COUNT), stamp=0.0)
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.integers(0, 30_000_000, 400))
+    added = 0
+    for t_ns, figure in zip(times.tolist(), rng.choice(["robot/ares", "mocap/a", "mocap/b"], 400).tolist()):
+        topic = f"{figure}/joint_states"
+        due = scene.due(topic, t_ns)
+        records = scene.records(topic, state, t_ns)
+        assert due or not records
+        added += bool(records)
+    assert 0 < added < 400 and scene.skipped > 0  # the rate limit and the stream bound both acted
+
+
 def test_mcap_decodes_with_the_protobuf_reader_and_every_file_has_the_scene(tmp_path):
     scene = FoxgloveScene(Robot.load(MODEL), hz=0)
     sink = McapSink(tmp_path / "f.mcap", chunk_bytes=32 * 1024, rotate_bytes=60_000, compression="none")
