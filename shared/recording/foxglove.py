@@ -58,8 +58,8 @@ class FoxgloveScene:
     def __init__(self, robot: Robot, hz: float = 30.0, places: FigurePlaces | None = None,
                  max_streams: int = 8) -> None:
         self.robot = robot
-        # a pose costs ~1 ms of Python (forward kinematics, a protobuf message per body): 50 streams
-        # at 30 Hz took more than a core, so only the first max_streams streams get a figure
+        # a pose cost ~1 ms of Python when its message was built field by field (now ~0.05 ms): 50
+        # streams at 30 Hz took more than a core, so only the first max_streams streams get a figure
         self.max_streams = max_streams
         self.skipped = 0  # frames of streams beyond max_streams (no figure; the joint states are recorded)
         self.period_ns = int(1e9 / hz) if hz > 0 else 0
@@ -69,7 +69,7 @@ class FoxgloveScene:
         self._parents = m.body_parentid.copy()
         self._last_ns: dict[str, int] = {}
         self._seq: dict[str, int] = {}
-        self._frames: dict[str, list[tuple[str, str]]] = {}  # per figure: (parent, child) frame of each body
+        self._pieces: dict[str, tuple[list[bytes], np.ndarray, dict]] = {}  # per figure: see _transform_pieces
 
     def due(self, topic: str, log_ns: int) -> bool:
         """Whether a frame on ``topic`` at ``log_ns`` may add records (else :meth:`records` gives
@@ -91,8 +91,7 @@ class FoxgloveScene:
         if last is None:
             out.append(self._record(base, "scene", SCENE, self.scene(base, log_ns).SerializeToString(), log_ns, True))
         q = self.robot.joint_vector(state.names, state.positions)
-        out.append(self._record(base, "transforms", TRANSFORMS, self.transforms(base, q, log_ns).SerializeToString(),
-                                log_ns, False))
+        out.append(self._record(base, "transforms", TRANSFORMS, self.transforms(base, q, log_ns), log_ns, False))
         self._last_ns[base] = log_ns
         return out
 
@@ -105,31 +104,65 @@ class FoxgloveScene:
     def frame(self, base: str, body: int) -> str:
         return base if body == 0 else f"{base}/{self._bodies[body]}"
 
-    def transforms(self, base: str, q: np.ndarray, stamp_ns: int) -> FrameTransforms:
-        """The figure's root in ``world`` and every body in its parent's frame, at pose ``q``."""
+    def local_poses(self, base: str, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every transform of a pose, the figure's root in ``world`` first, then each body in its
+        parent's frame: translations (B, 3) and rotations (B, 4) as w, x, y, z."""
         pos, quat = self.robot.body_poses(q)
         parent = self._parents
         inverse = quat * np.array([1.0, -1.0, -1.0, -1.0])
         local_pos = quat_rotate(inverse[parent], pos - pos[parent])
         local_quat = quat_multiply(inverse[parent], quat)
-        msg = FrameTransforms()
-        seconds, nanos = divmod(int(stamp_ns), 1_000_000_000)  # what Timestamp.FromNanoseconds sets, once
-        root = msg.transforms.add()
-        root.timestamp.seconds, root.timestamp.nanos = seconds, nanos
-        root.parent_frame_id, root.child_frame_id = WORLD_FRAME, base
-        root.translation.x, root.translation.y, root.translation.z = self.places.offset(base)
-        root.rotation.w = 1.0
-        frames = self._frames.get(base)
-        if frames is None:
-            frames = self._frames[base] = [(self.frame(base, int(parent[b])), self.frame(base, b))
-                                           for b in range(1, len(self._bodies))]
-        for (parent_frame, child_frame), p, r in zip(frames, local_pos[1:].tolist(), local_quat[1:].tolist()):
-            t = msg.transforms.add()
-            t.timestamp.seconds, t.timestamp.nanos = seconds, nanos
-            t.parent_frame_id, t.child_frame_id = parent_frame, child_frame
-            t.translation.x, t.translation.y, t.translation.z = p
-            t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z = r
-        return msg
+        local_pos[0] = self.places.offset(base)
+        local_quat[0] = (1.0, 0.0, 0.0, 0.0)
+        return local_pos, local_quat
+
+    def transforms(self, base: str, q: np.ndarray, stamp_ns: int) -> bytes:
+        """The serialized ``foxglove.FrameTransforms`` of pose ``q`` (see :meth:`local_poses`; the
+        frames as the module docstring says), stamped ``stamp_ns``.
+
+        Written as protobuf wire format directly: building the message field by field cost ~9 µs
+        a body, ~0.4 ms a pose, the recorder's largest cost after validation. Every scalar is
+        written, zeros too (a parser reads the same message; tests/shared/test_recording_foxglove.py
+        holds it equal to the one built with the protobuf API)."""
+        local_pos, local_quat = self.local_poses(base, q)
+        pieces = self._pieces.get(base)
+        if pieces is None:
+            pieces = self._pieces[base] = self._transform_pieces(base)
+        ids, numbers, heads = pieces
+        numbers["x"], numbers["y"], numbers["z"] = local_pos[:, 0], local_pos[:, 1], local_pos[:, 2]
+        numbers["qw"] = local_quat[:, 0]
+        numbers["qx"], numbers["qy"], numbers["qz"] = local_quat[:, 1], local_quat[:, 2], local_quat[:, 3]
+        seconds, nanos = divmod(int(stamp_ns), 1_000_000_000)  # what Timestamp.FromNanoseconds sets
+        inner = b"\x08" + _varint(seconds) + b"\x10" + _varint(nanos)
+        stamp = b"\x0a" + _varint(len(inner)) + inner
+        rows = numbers.tobytes()
+        size = _NUMBERS.itemsize
+        out = []
+        for i, (frame_ids, head) in enumerate(zip(ids, heads.get(len(stamp)) or self._heads(base, len(stamp)))):
+            out += (head, stamp, frame_ids, rows[i * size:(i + 1) * size])
+        return b"".join(out)
+
+    def _heads(self, base: str, stamp_size: int) -> list[bytes]:
+        """Each transform's field tag and length, for a timestamp of ``stamp_size`` bytes (a few
+        sizes ever: the varints of seconds and nanoseconds), made once per figure and size."""
+        ids, _numbers, heads = self._pieces[base]
+        made = heads[stamp_size] = [b"\x0a" + _varint(stamp_size + len(frame_ids) + _NUMBERS.itemsize)
+                                    for frame_ids in ids]
+        return made
+
+    def _transform_pieces(self, base: str) -> tuple[list[bytes], np.ndarray, dict[int, list[bytes]]]:
+        """A figure's constant parts: each transform's parent and child frame ids (fields 2, 3), the
+        array its numbers go in (field tags and lengths already set), its heads (:meth:`_heads`)."""
+        frames = [(WORLD_FRAME, base)] + [(self.frame(base, int(self._parents[b])), self.frame(base, b))
+                                          for b in range(1, len(self._bodies))]
+        ids = []
+        for parent_frame, child_frame in frames:
+            p, c = parent_frame.encode(), child_frame.encode()
+            ids.append(b"\x12" + _varint(len(p)) + p + b"\x1a" + _varint(len(c)) + c)
+        numbers = np.zeros(len(frames), dtype=_NUMBERS)
+        for field, value in _NUMBER_TAGS.items():
+            numbers[field] = value
+        return ids, numbers, {}
 
     def scene(self, base: str, stamp_ns: int) -> SceneUpdate:
         """One entity per body with its geoms, in the body's frame (frame-locked: it moves with it)."""
@@ -186,6 +219,26 @@ def _add_geom(entity, m: mujoco.MjModel, g: int) -> None:
             _pose(cap, pos + end * half * axis, quat)
             cap.size.x = cap.size.y = cap.size.z = 2 * radius
             _color(cap, rgba)
+
+
+# FrameTransform fields 4 (translation: Vector3 x, y, z) and 5 (rotation: Quaternion x, y, z, w), each
+# a length-delimited submessage of fixed64 doubles: the same 67 bytes for every transform
+_NUMBERS = np.dtype([("t_tag", "u1"), ("t_len", "u1"), ("x_tag", "u1"), ("x", "<f8"), ("y_tag", "u1"), ("y", "<f8"),
+                     ("z_tag", "u1"), ("z", "<f8"), ("r_tag", "u1"), ("r_len", "u1"), ("qx_tag", "u1"), ("qx", "<f8"),
+                     ("qy_tag", "u1"), ("qy", "<f8"), ("qz_tag", "u1"), ("qz", "<f8"), ("qw_tag", "u1"), ("qw", "<f8")])
+_NUMBER_TAGS = {"t_tag": 0x22, "t_len": 27, "x_tag": 0x09, "y_tag": 0x11, "z_tag": 0x19,
+                "r_tag": 0x2A, "r_len": 36, "qx_tag": 0x09, "qy_tag": 0x11, "qz_tag": 0x19, "qw_tag": 0x21}
+
+
+def _varint(value: int) -> bytes:
+    """A protobuf varint (negative int64s as their two's complement, ten bytes)."""
+    value &= (1 << 64) - 1
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
 
 
 def _figure(topic: str) -> str:

@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -54,12 +55,38 @@ def test_schemas_are_foxgloves_own_with_the_names_and_encodings_it_documents():
     assert foxglove.TRANSFORMS == "foxglove.FrameTransforms" and foxglove.SCENE == "foxglove.SceneUpdate"
 
 
+def reference_transforms(scene: FoxgloveScene, base: str, q: np.ndarray, stamp_ns: int) -> FrameTransforms:
+    """The pose's message built with the protobuf API, field by field (what the recorder wrote
+    before it wrote the wire format itself)."""
+    local_pos, local_quat = scene.local_poses(base, q)
+    msg = FrameTransforms()
+    seconds, nanos = divmod(int(stamp_ns), 1_000_000_000)
+    for b in range(len(local_pos)):
+        t = msg.transforms.add()
+        t.timestamp.seconds, t.timestamp.nanos = seconds, nanos
+        t.parent_frame_id, t.child_frame_id = ("world", base) if b == 0 else (
+            scene.frame(base, int(scene._parents[b])), scene.frame(base, b))
+        t.translation.x, t.translation.y, t.translation.z = local_pos[b].tolist()
+        t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z = local_quat[b].tolist()
+    return msg
+
+
+def test_the_written_transforms_read_as_the_message_the_protobuf_api_builds():
+    scene = FoxgloveScene(Robot.load(MODEL), hz=0)
+    for trial, stamp_ns in enumerate((0, 1, 999_999_999, 1_000_000_000, 123_456_789_012, 2**62, -5)):
+        q = RNG.uniform(-0.6, 0.6, ares.DOF_COUNT) if trial else np.zeros(ares.DOF_COUNT)
+        for base in ("robot/ares", "mocap/ü_figure"):
+            got = FrameTransforms.FromString(scene.transforms(base, q, stamp_ns))
+            assert got == reference_transforms(scene, base, q, stamp_ns)
+            assert len(got.transforms) == scene.robot.model.nbody  # the root and every body but world
+
+
 def test_transform_tree_and_scene_put_every_geom_where_mujoco_has_it():
     robot = Robot.load(MODEL)
     scene = FoxgloveScene(Robot.load(MODEL), hz=0)
     q = RNG.uniform(-0.4, 0.4, ares.DOF_COUNT)
     for base, offset in (("robot/ares", np.zeros(3)), ("mocap/human", np.array([0.0, 1.2, 0.0]))):
-        tree = world_poses(scene.transforms(base, q, 123).transforms)
+        tree = world_poses(FrameTransforms.FromString(scene.transforms(base, q, 123)).transforms)
         pos, quat = robot.body_poses(q)
         for b in range(1, robot.model.nbody):
             p, r = tree[scene.frame(base, b)]
