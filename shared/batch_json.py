@@ -58,32 +58,58 @@ def _put(buf, at, text):
     return at + text.shape[0]
 
 
+@numba.njit(cache=True, inline="always")
+def _comma(buf, at, i):
+    """A comma before every item but the first (``i`` the item's index)."""
+    if i:
+        buf[at] = 44  # ,
+        return at + 1
+    return at
+
+
 @numba.njit(cache=True)
-def _floats(buf, at, values):
-    """[v, v, …] of a (T,) or one row; −1 on a non-finite value."""
-    buf[at] = 91  # [
-    at += 1
+def _ints(buf, at, values):
+    """v,v,… of (T,) ints (the brackets are the caller's)."""
     for i in range(values.shape[0]):
-        if i:
-            buf[at] = 44  # ,
-            at += 1
-        at = write_float(buf, at, values[i])
+        at = write_int(buf, _comma(buf, at, i), values[i])
+    return at
+
+
+@numba.njit(cache=True)
+def _items(buf, at, values):
+    """v,v,… of (T,) floats (the brackets are the caller's); −1 on a non-finite value."""
+    for i in range(values.shape[0]):
+        at = write_float(buf, _comma(buf, at, i), values[i])
         if at < 0:
             return -1
-    buf[at] = 93  # ]
-    return at + 1
+    return at
 
 
 @numba.njit(cache=True)
 def _rows(buf, at, values):
-    """[[…],[…]] of (T, k) floats; −1 on a non-finite value."""
+    """[…],[…] of (T, k) floats; −1 on a non-finite value."""
     for t in range(values.shape[0]):
-        if t:
-            buf[at] = 44
-            at += 1
-        at = _floats(buf, at, values[t])
+        at = _comma(buf, at, t)
+        buf[at] = 91  # [
+        at = _items(buf, at + 1, values[t])
         if at < 0:
             return -1
+        buf[at] = 93  # ]
+        at += 1
+    return at
+
+
+@numba.njit(cache=True)
+def _decisions(buf, at, decision):
+    """[true,false,…],[…] of (T, k) bools."""
+    for t in range(decision.shape[0]):
+        at = _comma(buf, at, t)
+        buf[at] = 91
+        at += 1
+        for j in range(decision.shape[1]):
+            at = _put(buf, _comma(buf, at, j), _TRUE if decision[t, j] else _FALSE)
+        buf[at] = 93
+        at += 1
     return at
 
 
@@ -99,6 +125,30 @@ def _has_estimate(mixing, duration, sizes, estimates, t, j):
 
 
 @numba.njit(cache=True)
+def _estimates(buf, at, n, k, mixing, duration, sizes, estimates, what):
+    """[[…]|null,…],[…] of each of k primitives' mixing row (``what`` MIXING) or duration (DURATION)
+    at each of n frames where it has an estimate, null elsewhere."""
+    for t in range(n):
+        at = _comma(buf, at, t)
+        buf[at] = 91
+        at += 1
+        for j in range(k):
+            at = _comma(buf, at, j)
+            if not _has_estimate(mixing, duration, sizes, estimates, t, j):
+                at = _put(buf, at, _NULL)
+            elif what == MIXING:
+                buf[at] = 91
+                at = _items(buf, at + 1, mixing[t, j, :sizes[j]])  # finite: _has_estimate said so
+                buf[at] = 93
+                at += 1
+            else:
+                at = write_float(buf, at, duration[t, j])
+        buf[at] = 93
+        at += 1
+    return at
+
+
+@numba.njit(cache=True)
 def write_body(buf, at, counter, seq, stamp, frames, probability, llr, decision, phase, mixing, sizes, duration,
                estimates):
     """The body (see the module docstring) at ``buf[at:]``; returns its end, or −1 when a stamp,
@@ -106,87 +156,26 @@ def write_body(buf, at, counter, seq, stamp, frames, probability, llr, decision,
     ``seq``, ``stamp``, ``frames`` (T,); ``probability``, ``llr``, ``decision``, ``phase``,
     ``duration`` (T, k); ``mixing`` (T, k, ≥ max(sizes)); ``estimates`` the bits MIXING, DURATION."""
     n, k = probability.shape[0], probability.shape[1]
-    at = _put(buf, at, _COUNTER)
-    at = write_int(buf, at, counter)
-    at = _put(buf, at, _SEQ)
-    for t in range(n):
-        if t:
-            buf[at] = 44
-            at += 1
-        at = write_int(buf, at, seq[t])
-    at = _put(buf, at, _STAMP)
-    for t in range(n):
-        if t:
-            buf[at] = 44
-            at += 1
-        at = write_float(buf, at, stamp[t])
-        if at < 0:
-            return -1
-    at = _put(buf, at, _FRAMES)
-    for t in range(n):
-        if t:
-            buf[at] = 44
-            at += 1
-        at = write_int(buf, at, frames[t])
+    at = write_int(buf, _put(buf, at, _COUNTER), counter)
+    at = _ints(buf, _put(buf, at, _SEQ), seq)
+    at = _items(buf, _put(buf, at, _STAMP), stamp)
+    if at < 0:
+        return -1
+    at = _ints(buf, _put(buf, at, _FRAMES), frames)
     at = _rows(buf, _put(buf, at, _PROBABILITY), probability)
     if at < 0:
         return -1
     at = _rows(buf, _put(buf, at, _LLR), llr)
     if at < 0:
         return -1
-    at = _put(buf, at, _DECISION)
-    for t in range(n):
-        if t:
-            buf[at] = 44
-            at += 1
-        buf[at] = 91
-        at += 1
-        for j in range(k):
-            if j:
-                buf[at] = 44
-                at += 1
-            at = _put(buf, at, _TRUE if decision[t, j] else _FALSE)
-        buf[at] = 93
-        at += 1
+    at = _decisions(buf, _put(buf, at, _DECISION), decision)
     at = _rows(buf, _put(buf, at, _PHASE), phase)
     if at < 0:
         return -1
     if estimates & MIXING:
-        at = _put(buf, at, _MIXING)
-        for t in range(n):
-            if t:
-                buf[at] = 44
-                at += 1
-            buf[at] = 91
-            at += 1
-            for j in range(k):
-                if j:
-                    buf[at] = 44
-                    at += 1
-                if _has_estimate(mixing, duration, sizes, estimates, t, j):
-                    at = _floats(buf, at, mixing[t, j, :sizes[j]])
-                else:
-                    at = _put(buf, at, _NULL)
-            buf[at] = 93
-            at += 1
+        at = _estimates(buf, _put(buf, at, _MIXING), n, k, mixing, duration, sizes, estimates, MIXING)
     if estimates & DURATION:
-        at = _put(buf, at, _DURATION)
-        for t in range(n):
-            if t:
-                buf[at] = 44
-                at += 1
-            buf[at] = 91
-            at += 1
-            for j in range(k):
-                if j:
-                    buf[at] = 44
-                    at += 1
-                if _has_estimate(mixing, duration, sizes, estimates, t, j):
-                    at = write_float(buf, at, duration[t, j])
-                else:
-                    at = _put(buf, at, _NULL)
-            buf[at] = 93
-            at += 1
+        at = _estimates(buf, _put(buf, at, _DURATION), n, k, mixing, duration, sizes, estimates, DURATION)
     buf[at] = 93
     buf[at + 1] = 125  # }
     return at + 2
