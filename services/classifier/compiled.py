@@ -287,11 +287,11 @@ class CompiledStream:
                           self.sizes, MIXING | DURATION, write)
 
 
-def warm(vocabulary) -> bool:
-    """Run the compiled one-frame path and the batch writer once on a made-up stream, so numba
-    compiles them (first run on a machine) or loads them from its cache before the first real
-    frame, not during it. False when ``vocabulary`` (a
-    :class:`~services.classifier.vocabulary.Vocabulary`) has no compiled one-frame path."""
+def warm(vocabulary, frame_path: bool = True) -> bool:
+    """Run the batch writer and (with ``frame_path``) the compiled one-frame path once on a made-up
+    stream, so numba compiles them (first run on a machine) or loads them from its cache before
+    the first real frame, not during it. False when the one-frame path did not run: not asked for,
+    or ``vocabulary`` (a :class:`~services.classifier.vocabulary.Vocabulary`) has none."""
     k = len(vocabulary.primitives)
     adverbs = vocabulary.adverbs if vocabulary.estimates else None
     rows = np.zeros((2, k))
@@ -302,7 +302,7 @@ def warm(vocabulary) -> bool:
     res = vocabulary.push(state, np.zeros(len(vocabulary.dof_names)), 0.0)  # the arrays the Python path passes
     writer.encode_common(0, 0.0, 1, res.probability, res.log_likelihood_ratio, res.decision, res.phase, res.mixing,
                          res.duration, np.zeros(k, dtype=bool))
-    compiled = CompiledVocabulary.of(vocabulary)
+    compiled = CompiledVocabulary.of(vocabulary) if frame_path else None
     if compiled is None:
         return False
     registry = LayoutRegistry()  # the made-up layout stays out of the process's registry

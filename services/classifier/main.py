@@ -248,8 +248,8 @@ class ClassifierService(Service):
         self.shares = None  # shared.shares.StreamShares with --group
         #: the compiled one-frame path (services.classifier.compiled), when the vocabulary has one
         self._compiled = CompiledVocabulary.of(vocabulary)
-        if self._compiled is not None and config.compiled:
-            warm_compiled(vocabulary)  # numba loads (or compiles) it now, not at the first frame
+        # numba loads (or compiles) the message writer and the frame path now, not at the first frame
+        warm_compiled(vocabulary, frame_path=self._compiled is not None and config.compiled)
         for name in ("frames_in", "frames_classified", "frames_compiled", "batches_published", "results_published",
                      "events_published", "dropped"):
             self.counters[name] = 0
